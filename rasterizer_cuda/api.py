@@ -1,0 +1,226 @@
+"""Public API: `rasterize_surfels` (2DGS), `rasterize_gaussians` (3DGS/EWA), `normal_from_depth`.
+
+Conventions: `viewmat` is world-to-camera in OpenCV axes (x right, y down, z forward); `K` is the
+pixel intrinsic matrix; pixel (row i, col j) has its centre at (j + 0.5, i + 0.5) (nerfstudio and
+OpenCV; 2DGS's integer centres with cx = (W-1)/2 are the same thing). Outputs are [H, W, C].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import torch
+from torch import Tensor
+
+from .reference import rasterize as reference
+
+BACKENDS = ("auto", "torch", "cuda")
+
+
+@dataclass
+class SurfelRender:
+    """Outputs of `rasterize_surfels`."""
+
+    rgb: Tensor  # [H,W,C] composited colour plus (1 - alpha) * background
+    alpha: Tensor  # [H,W,1] accumulated opacity 1 - T_final
+    normal: Tensor  # [H,W,3] world frame, camera-facing surfel normals, alpha-weighted, not normalised
+    depth_expected: Tensor  # [H,W,1] sum(w z) / alpha (0 where alpha = 0), z = ray-splat intersection depth
+    depth_median: Tensor  # [H,W,1] depth where transmittance crosses 0.5 (0 where nothing is hit)
+    distortion: Tensor  # [H,W,1] 2DGS distortion sum_{i,j<i} w_i w_j (m_i - m_j)², m = NDC-like depth
+    radii: Tensor  # [N] int screen radius in pixels, 0 for surfels not rendered
+    means2d: Tensor  # [N,2] zeros; after backward, .grad = dL/d(screen position) of the ray-splat branch
+
+
+@dataclass
+class GaussianRender:
+    """Outputs of `rasterize_gaussians`."""
+
+    rgb: Tensor  # [H,W,C]
+    alpha: Tensor  # [H,W,1]
+    normal: Tensor  # [H,W,3] world frame, flattest axis facing the camera, alpha-weighted
+    depth_expected: Tensor  # [H,W,1] sum(w z) / alpha with z the centre depth (3DGS)
+    depth_median: Tensor  # [H,W,1]
+    radii: Tensor  # [N]
+
+
+def cuda_available() -> bool:
+    """True when the compiled CUDA extension can be used (it is not part of this build yet)."""
+    return False
+
+
+def _choose_backend(backend: str) -> str:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    if backend == "cuda":
+        raise ValueError("backend='cuda': the CUDA extension of rasterizer_cuda is not built in this version; use 'torch' or 'auto'")
+    return "torch"
+
+
+def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device) -> None:
+    """Raise ValueError naming `name` unless `t` has `shape` (None = any size), dtype, device, finite values."""
+    if not isinstance(t, Tensor):
+        raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
+    if t.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, t.shape)):
+        want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
+        raise ValueError(f"{name}: expected shape {want}, got {list(t.shape)}")
+    if t.dtype != dtype:
+        raise ValueError(f"{name}: expected dtype {dtype} (same as means), got {t.dtype}")
+    if t.device != device:
+        raise ValueError(f"{name}: expected device {device} (same as means), got {t.device}")
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name}: contains NaN or Inf")
+
+
+def _check_camera(viewmat: Tensor, K: Tensor, width: int, height: int, near: float, far: float,
+                  dtype: torch.dtype, device: torch.device) -> None:
+    _check_tensor("viewmat", viewmat, (4, 4), dtype, device)
+    _check_tensor("K", K, (3, 3), dtype, device)
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K: focal lengths must be positive, got fx={float(K[0, 0])}, fy={float(K[1, 1])}")
+    for name, v in (("width", width), ("height", height)):
+        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
+            raise ValueError(f"{name}: expected a positive int (image size), got {v!r}")
+    if not (0 < near < far):
+        raise ValueError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
+
+
+def _check_splats(means: Tensor, opacities: Tensor, colors: Tensor, sh_degree: Optional[int]) -> int:
+    """Check the common splat arguments; return the number of colour channels."""
+    if not isinstance(means, Tensor) or means.dim() != 2 or means.shape[1] != 3:
+        raise ValueError(f"means: expected shape [N,3], got {list(means.shape) if isinstance(means, Tensor) else type(means).__name__}")
+    if means.dtype not in (torch.float32, torch.float64):
+        raise ValueError(f"means: expected dtype float32 or float64, got {means.dtype}")
+    n, dtype, device = means.shape[0], means.dtype, means.device
+    _check_tensor("means", means, (n, 3), dtype, device)
+    _check_tensor("opacities", opacities, (n,), dtype, device)
+    if (opacities < 0).any() or (opacities > 1).any():
+        raise ValueError("opacities: expected values in [0, 1] (after the sigmoid)")
+    if sh_degree is None:
+        _check_tensor("colors", colors, (n, None), dtype, device)
+        return colors.shape[1]
+    if not isinstance(sh_degree, int) or not 0 <= sh_degree <= 3:
+        raise ValueError(f"sh_degree: expected None or an int in 0..3, got {sh_degree!r}")
+    _check_tensor("colors", colors, (n, None, 3), dtype, device)
+    if colors.shape[1] < (sh_degree + 1) ** 2:
+        raise ValueError(f"colors: sh_degree={sh_degree} needs at least {(sh_degree + 1) ** 2} SH coefficients, got {colors.shape[1]}")
+    return 3
+
+
+def _background(background: Optional[Tensor], channels: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    if background is None:
+        return torch.zeros(channels, dtype=dtype, device=device)
+    _check_tensor("background", background, (channels,), dtype, device)
+    return background
+
+
+def rasterize_surfels(
+    means: Tensor,
+    quats: Tensor,
+    scales: Tensor,
+    opacities: Tensor,
+    colors: Tensor,
+    viewmat: Tensor,
+    K: Tensor,
+    width: int,
+    height: int,
+    sh_degree: Optional[int] = None,
+    background: Optional[Tensor] = None,
+    near: float = 0.01,
+    far: float = 100.0,
+    backend: str = "auto",
+) -> SurfelRender:
+    """Render 2D Gaussian surfels (2DGS) from one camera.
+
+    means [N,3], quats [N,4] (w,x,y,z, any norm), scales [N,2] (s_u, s_v, positive), opacities [N]
+    in [0,1], colors [N,K,3] SH coefficients with `sh_degree`, or [N,C] precomputed (sh_degree=None).
+    `near` culls surfel centres and ray-splat intersections in front of it (2DGS uses 0.2 in its own
+    scene units); `near`/`far` also normalise the distortion depth m = far/(far-near)(1 - near/z).
+    """
+    channels = _check_splats(means, opacities, colors, sh_degree)
+    n, dtype, device = means.shape[0], means.dtype, means.device
+    _check_tensor("quats", quats, (n, 4), dtype, device)
+    if (quats.norm(dim=1) == 0).any():
+        raise ValueError("quats: contains a zero quaternion")
+    _check_tensor("scales", scales, (n, 2), dtype, device)
+    if (scales <= 0).any():
+        raise ValueError("scales: expected positive values (after the exp)")
+    _check_camera(viewmat, K, width, height, near, far, dtype, device)
+    bg = _background(background, channels, dtype, device)
+    _choose_backend(backend)
+    out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg, near, far)
+    return SurfelRender(**out)
+
+
+def rasterize_gaussians(
+    means: Tensor,
+    quats: Optional[Tensor],
+    scales: Optional[Tensor],
+    opacities: Tensor,
+    colors: Tensor,
+    viewmat: Tensor,
+    K: Tensor,
+    width: int,
+    height: int,
+    covars: Optional[Tensor] = None,
+    sh_degree: Optional[int] = None,
+    background: Optional[Tensor] = None,
+    near: float = 0.01,
+    far: float = 100.0,
+    eps2d: float = 0.3,
+    backend: str = "auto",
+) -> GaussianRender:
+    """Render 3D Gaussians (EWA splatting as 3DGS) from one camera.
+
+    Either quats [N,4] + scales [N,3], or a precomputed world covariance `covars` [N,3,3] (then
+    quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3).
+    """
+    channels = _check_splats(means, opacities, colors, sh_degree)
+    n, dtype, device = means.shape[0], means.dtype, means.device
+    if covars is None:
+        if quats is None or scales is None:
+            raise ValueError("quats/scales: required unless covars is given")
+        _check_tensor("quats", quats, (n, 4), dtype, device)
+        if (quats.norm(dim=1) == 0).any():
+            raise ValueError("quats: contains a zero quaternion")
+        _check_tensor("scales", scales, (n, 3), dtype, device)
+        if (scales <= 0).any():
+            raise ValueError("scales: expected positive values (after the exp)")
+    else:
+        if quats is not None or scales is not None:
+            raise ValueError("covars: give either covars or quats+scales, not both")
+        _check_tensor("covars", covars, (n, 3, 3), dtype, device)
+    if eps2d < 0:
+        raise ValueError(f"eps2d: expected >= 0, got {eps2d}")
+    _check_camera(viewmat, K, width, height, near, far, dtype, device)
+    bg = _background(background, channels, dtype, device)
+    _choose_backend(backend)
+    out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
+                                     width, height, bg, near, far, eps2d)
+    out.pop("distortion")
+    return GaussianRender(**out)
+
+
+def normal_from_depth(depth: Tensor, viewmat: Tensor, K: Tensor) -> Tensor:
+    """World-frame normals [H,W,3] of a z-depth map [H,W,1] (2DGS `depth_to_normal`).
+
+    Pixel centres are back-projected, n = normalize(dP/drow x dP/dcol) by central differences
+    (camera-facing for a visible surface), zero on the 1-pixel border.
+    """
+    if not isinstance(depth, Tensor) or depth.dim() != 3 or depth.shape[2] != 1:
+        raise ValueError(f"depth: expected shape [H,W,1], got {list(depth.shape) if isinstance(depth, Tensor) else type(depth).__name__}")
+    h, w = depth.shape[:2]
+    if h == 0 or w == 0:
+        raise ValueError("depth: zero-size image")
+    _check_tensor("viewmat", viewmat, (4, 4), depth.dtype, depth.device)
+    _check_tensor("K", K, (3, 3), depth.dtype, depth.device)
+    ys, xs = torch.meshgrid(torch.arange(h, dtype=depth.dtype, device=depth.device) + 0.5,
+                            torch.arange(w, dtype=depth.dtype, device=depth.device) + 0.5, indexing="ij")
+    rays = torch.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], torch.ones_like(xs)], dim=-1)
+    rot_cw, t_cw = viewmat[:3, :3], viewmat[:3, 3]
+    points = (rays * depth - t_cw) @ rot_cw
+    d_row = points[2:, 1:-1] - points[:-2, 1:-1]
+    d_col = points[1:-1, 2:] - points[1:-1, :-2]
+    n = torch.linalg.cross(d_row, d_col, dim=-1)
+    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.nn.functional.pad(n.permute(2, 0, 1), (1, 1, 1, 1)).permute(1, 2, 0)

@@ -1,0 +1,66 @@
+"""Front-to-back alpha compositing of depth-sorted splat lists (2DGS `renderCUDA`).
+
+Lists are dense [tiles, L, pixels] blocks (L = longest list of the chunk, padded with alpha 0).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .common import ALPHA_THRESHOLD, MAX_ALPHA, MEDIAN_TRANSMITTANCE, TRANSMITTANCE_THRESHOLD, ndc_depth
+
+# Exponent used in place of rho where a pair is out of reach, so that exp() never sees huge
+# arguments (slow on CPU); the pair's alpha is zeroed anyway.
+_RHO_OUT_OF_REACH = 100.0
+
+
+def splat_alpha(rho: Tensor, z: Tensor, opacity: Tensor, cutoff_sq: Tensor, near: float) -> Tensor:
+    """alpha = min(MAX_ALPHA, o exp(-rho/2)), zero where it is below ALPHA_THRESHOLD or the depth
+    is in front of the near plane. Masks are float multipliers without gradient."""
+    with torch.no_grad():
+        reach = ((rho <= cutoff_sq) & (z > near)).to(rho.dtype)
+    g = torch.exp(-0.5 * (rho * reach + _RHO_OUT_OF_REACH * (1.0 - reach)))
+    a = opacity * g
+    with torch.no_grad():
+        keep = reach * (a >= ALPHA_THRESHOLD).to(a.dtype)
+        unclamped = (a < MAX_ALPHA).to(a.dtype)
+    return (a * unclamped + MAX_ALPHA * (1.0 - unclamped)) * keep
+
+
+def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) -> Tensor:
+    """Composite [T,L,P] alphas with depths z [T,L,P] and per-splat features [T,L,F].
+
+    Returns [T,P,F+4]: the weighted features, then accumulated alpha A = sum w, depth sum D = sum
+    w z, median depth (z of the last splat composited while T > 0.5; 0 where nothing is) and the
+    2DGS distortion sum_i w_i (m_i² A_{i-1} + M2_{i-1} - 2 m_i M1_{i-1}) =
+    sum_{i,j<i} w_i w_j (m_i - m_j)², m = ndc_depth(z) (squared differences as the official CUDA).
+    Compositing stops before the splat that would push T below TRANSMITTANCE_THRESHOLD.
+    """
+    one_minus = 1.0 - alpha
+    t_incl = torch.cumprod(one_minus, dim=1)
+    t_excl = t_incl / one_minus
+    with torch.no_grad():
+        composited = (t_incl >= TRANSMITTANCE_THRESHOLD).to(alpha.dtype)
+    w = alpha * t_excl * composited
+    out_feats = torch.einsum("tlp,tlf->tpf", w, feats)
+    acc = w.sum(1)
+    depth_sum = (w * z).sum(1)
+
+    with torch.no_grad():
+        hit = (alpha > 0).to(alpha.dtype) * composited
+        before_half = hit * (t_excl > MEDIAN_TRANSMITTANCE).to(alpha.dtype)
+        order = torch.arange(1, alpha.shape[1] + 1, dtype=alpha.dtype, device=alpha.device)
+        last = (before_half * order[None, :, None]).amax(dim=1)
+        median_idx = (last - 1).clamp_min(0).long()
+    median = z.gather(1, median_idx[:, None, :]).squeeze(1) * (last > 0).to(z.dtype)
+
+    z_safe = z * hit + near * (1.0 - hit)
+    m = ndc_depth(z_safe, near, far)
+    wm = w * m
+    wm2 = wm * m
+    a_prev = torch.cumsum(w, 1) - w
+    m1_prev = torch.cumsum(wm, 1) - wm
+    m2_prev = torch.cumsum(wm2, 1) - wm2
+    distortion = (wm2 * a_prev + w * m2_prev - 2.0 * wm * m1_prev).sum(1)
+    return torch.cat([out_feats, torch.stack([acc, depth_sum, median, distortion], dim=-1)], dim=-1)

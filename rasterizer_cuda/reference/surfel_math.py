@@ -1,0 +1,121 @@
+"""Per-surfel and per-(surfel, pixel) math of the 2DGS rasterizer (paper Eq. 4-11).
+
+A surfel k is the plane patch P(u, v) = p + s_u t_u u + s_v t_v v with G(u, v) = exp(-(u²+v²)/2).
+`surfel_transform` builds the 3x3 matrix T = K [s_u t_u, s_v t_v, p]_cam that maps (u, v, 1) to
+homogeneous pixels (x w, y w, w), w = camera z (2DGS `compute_transmat`). Pixels are evaluated in
+coordinates relative to the projected centre (accuracy in float32), and the ray-plane intersection
+of 2DGS (k = x T_w - T_u, l = y T_w - T_v, p = k x l, (u, v) = p_xy / p_z) is written as the linear
+form p = A + dx B + dy C with A = T_u' x T_v', B = T_v' x T_w, C = T_w x T_u'.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from .common import opacity_cutoff_sq, quat_to_rotmat
+
+
+def surfel_transform(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+    """T [N,3,3] (rows T_u, T_v, T_w) and the world-frame surfel normal t_w [N,3]."""
+    R = quat_to_rotmat(quats)
+    rot_cw, t_cw = viewmat[:3, :3], viewmat[:3, 3]
+    mean_c = means @ rot_cw.T + t_cw
+    tu_c = (R[:, :, 0] @ rot_cw.T) * scales[:, 0:1]
+    tv_c = (R[:, :, 1] @ rot_cw.T) * scales[:, 1:2]
+    cols = torch.stack([tu_c, tv_c, mean_c], dim=-1)
+    return K @ cols, R[:, :, 2]
+
+
+def facing_normal(normal_world: Tensor, means: Tensor, viewmat: Tensor) -> Tensor:
+    """Surfel normal flipped to face the camera (2DGS DUAL_VISIABLE: sign of -dot(p_view, n_view))."""
+    cam = -viewmat[:3, :3].T @ viewmat[:3, 3]
+    cos = -((means - cam[None]) * normal_world).sum(-1, keepdim=True)
+    return normal_world * torch.sign(cos).detach()
+
+
+def projected_center(T: Tensor) -> tuple[Tensor, Tensor]:
+    """Pixel position (x, y) of the surfel centre: (T_u.z, T_v.z) / T_w.z (the paper's filter centre c)."""
+    return T[:, 0, 2] / T[:, 2, 2], T[:, 1, 2] / T[:, 2, 2]
+
+
+def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """A, B, C [N,3] of the centre-relative linear form p = A + dx B + dy C.
+
+    `screen_offset` [N,2] (zeros) is added to the centre's homogeneous pixel position (T_u.z, T_v.z)
+    scaled by w: its gradient is 2DGS's densification gradient (dL/dT_u.z * w, dL/dT_v.z * w), the
+    screen-space gradient of the ray-splat branch only (the filter centre does not move with it).
+    """
+    tw = T[:, 2]
+    zc = tw[:, 2:3]
+    e_z = torch.zeros_like(tw)
+    e_z[:, 2] = 1.0
+    tu = T[:, 0] + (zc * screen_offset[:, 0:1]) * e_z - xc[:, None] * tw
+    tv = T[:, 1] + (zc * screen_offset[:, 1:2]) * e_z - yc[:, None] * tw
+    return torch.linalg.cross(tu, tv), torch.linalg.cross(tv, tw), torch.linalg.cross(tw, tu)
+
+
+def surfel_bounds(T: Tensor, opacities: Tensor, width: int, height: int) -> tuple[Tensor, Tensor]:
+    """Screen box (xmin, xmax, ymin, ymax) [N,4] in pixels and radius [N] (int) of each surfel.
+
+    The box covers the exact projection of the ellipse u²+v² <= c² (dual conic of 2DGS
+    `compute_aabb`, in centre-relative coordinates) and the low-pass disk 2|x-c|² <= c², with the
+    opacity-aware cutoff c² = 2 ln(255 o): every pixel where alpha can reach 1/255 lies inside.
+    Where the ellipse crosses the camera plane (its projection is unbounded) the box is the image.
+    Computed in float64 without gradient; widened by a hair so that rounding never cuts a pixel.
+    """
+    with torch.no_grad():
+        T64 = T.detach().double()
+        cut2 = opacity_cutoff_sq(opacities.detach().double())
+        xc, yc = projected_center(T64)
+        tw = T64[:, 2]
+        tu = T64[:, 0] - xc[:, None] * tw
+        tv = T64[:, 1] - yc[:, None] * tw
+        d = cut2 * (tw[:, 0] ** 2 + tw[:, 1] ** 2) - tw[:, 2] ** 2
+        bounded = d < 0
+        d_safe = torch.where(bounded, d, torch.full_like(d, -1.0))
+        f = torch.stack([cut2, cut2, torch.full_like(cut2, -1.0)], dim=-1) / d_safe[:, None]
+        bx = (f * tu * tw).sum(-1)
+        by = (f * tv * tw).sum(-1)
+        hx = (bx**2 - (f * tu * tu).sum(-1)).clamp_min(0).sqrt()
+        hy = (by**2 - (f * tv * tv).sum(-1)).clamp_min(0).sqrt()
+        rf = (cut2.clamp_min(0) / 2).sqrt()
+        pad = 1e-3 + 1e-6 * (hx + hy)
+        xmin = xc + torch.minimum(bx - hx, -rf) - pad
+        xmax = xc + torch.maximum(bx + hx, rf) + pad
+        ymin = yc + torch.minimum(by - hy, -rf) - pad
+        ymax = yc + torch.maximum(by + hy, rf) + pad
+        inf = torch.full_like(xmin, float("inf"))
+        box = torch.stack(
+            [torch.where(bounded, xmin, -inf), torch.where(bounded, xmax, inf),
+             torch.where(bounded, ymin, -inf), torch.where(bounded, ymax, inf)],
+            dim=-1,
+        )
+        radius = torch.where(bounded, torch.ceil(torch.maximum(torch.maximum(hx, hy), rf)),
+                             torch.full_like(hx, float(max(width, height))))
+        return box, radius.long()
+
+
+def surfel_rho_depth(params: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Tensor]:
+    """Gaussian exponent rho (G = exp(-rho/2)) and depth z at centre-relative pixel offsets.
+
+    `params` [..., 12] holds A, B, C, T_w per surfel, `dx`, `dy` the pixel offsets. rho = min(u²+v²,
+    2|dx|²): the ray-splat intersection (paper Eq. 8-10) or the object-space low-pass filter
+    (Eq. 11). z is the camera depth of the intersection; where the filter wins (sub-pixel or
+    edge-on surfels, whose intersection can be arbitrarily far) it is the centre depth T_w.z.
+    Branch choices are float masks without gradient (fast backward on CPU, no NaN through the
+    unused branch).
+    """
+    a, b, c, tw = params[..., 0:3], params[..., 3:6], params[..., 6:9], params[..., 9:12]
+    px = a[..., 0] + dx * b[..., 0] + dy * c[..., 0]
+    py = a[..., 1] + dx * b[..., 1] + dy * c[..., 1]
+    pz = a[..., 2] + dx * b[..., 2] + dy * c[..., 2]
+    rho2d = 2.0 * (dx * dx + dy * dy)
+    with torch.no_grad():
+        use3d = ((px * px + py * py <= rho2d * pz * pz) & (pz != 0)).to(dx.dtype)
+    pz_safe = pz * use3d + (1.0 - use3d)
+    u = px / pz_safe * use3d
+    v = py / pz_safe * use3d
+    rho = u * u + v * v + (1.0 - use3d) * rho2d
+    z = u * tw[..., 0] + v * tw[..., 1] + tw[..., 2]
+    return rho, z

@@ -1,0 +1,56 @@
+"""nerfstudio method registrations of sugar2d (configs only)."""
+
+from __future__ import annotations
+
+from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
+from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+from nerfstudio.engine.optimizers import AdamOptimizerConfig
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+from nerfstudio.engine.trainer import TrainerConfig
+from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
+from nerfstudio.plugins.types import MethodSpecification
+
+from sugar2d_method.data.datamanager import Sugar2DDataManagerConfig
+from sugar2d_method.device import default_device_type
+from sugar2d_method.stage1.model import Sugar2DModelConfig
+
+STAGE1_ITERATIONS = 30000  # paper: 30k iterations of stage 1
+
+
+def _adam(lr: float, final: float | None = None) -> dict:
+    """One Adam group (2DGS: eps 1e-15), optionally with 2DGS's exponential position decay."""
+    scheduler = ExponentialDecaySchedulerConfig(lr_final=final, max_steps=STAGE1_ITERATIONS) if final else None
+    return {"optimizer": AdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": scheduler}
+
+
+sugar2d = MethodSpecification(
+    config=TrainerConfig(
+        method_name="sugar2d",
+        steps_per_eval_image=500,
+        steps_per_eval_batch=0,
+        steps_per_save=2000,
+        steps_per_eval_all_images=STAGE1_ITERATIONS,
+        max_num_iterations=STAGE1_ITERATIONS,
+        mixed_precision=False,
+        machine=MachineConfig(device_type=default_device_type()),
+        pipeline=VanillaPipelineConfig(
+            datamanager=Sugar2DDataManagerConfig(
+                dataparser=NerfstudioDataParserConfig(load_3D_points=True),
+                cache_images_type="uint8",
+            ),
+            model=Sugar2DModelConfig(),
+        ),
+        # 2DGS learning rates (arguments/__init__.py), one Adam per surfel tensor
+        optimizers={
+            "means": _adam(1.6e-4, final=1.6e-6),
+            "features_dc": _adam(2.5e-3),
+            "features_rest": _adam(2.5e-3 / 20),
+            "opacities": _adam(0.05),
+            "scales": _adam(5e-3),
+            "quats": _adam(1e-3),
+        },
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 15, quit_on_train_completion=True),
+        vis="viewer+tensorboard",
+    ),
+    description="2D-SuGaR: 2DGS surfels with Metric3D depth/normal priors, TSDF mesh, mesh-Gaussian refinement.",
+)

@@ -1,0 +1,1 @@
+"""Data loading for sugar2d (datamanager and datasets)."""

@@ -1,0 +1,108 @@
+"""The nerfstudio plugin is registered, prints its config, and runs on a CPU without flags."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+BIN = Path(sys.executable).parent
+
+
+def run(cmd: list[str], **kw) -> subprocess.CompletedProcess:
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env, **kw)
+
+
+def test_entry_point_resolves_to_method_with_matching_name():
+    from nerfstudio.plugins.types import MethodSpecification
+
+    eps = {ep.name: ep for ep in entry_points(group="nerfstudio.method_configs")}
+    spec = eps["sugar2d"].load()
+    assert isinstance(spec, MethodSpecification)
+    assert spec.config.method_name == "sugar2d"  # ns-eval/ns-export look configs up by method_name
+    assert spec.description
+
+
+def test_ns_train_lists_sugar2d():
+    out = run([str(BIN / "ns-train"), "-h"])
+    assert out.returncode == 0, out.stderr
+    line = next(l for l in out.stdout.splitlines() if "sugar2d" in l)
+    assert "2D-SuGaR" in line or "2D-SuGaR" in out.stdout
+
+
+def test_ns_train_sugar2d_help_prints_config():
+    out = run([str(BIN / "ns-train"), "sugar2d", "-h"])
+    assert out.returncode == 0, out.stderr
+    for field in ("--pipeline.model.lambda-normal-prior", "--pipeline.model.dbscan-iteration", "--machine.device-type"):
+        assert field in out.stdout
+    assert "cpu" in out.stdout  # device default on this GPU-less machine
+
+
+def test_cpu_defaults():
+    import torch
+
+    from sugar2d_method.configs import sugar2d
+
+    if not torch.cuda.is_available():
+        assert sugar2d.config.machine.device_type == "cpu"
+    dm = sugar2d.config.pipeline.datamanager
+    assert dm.cache_images == "gpu"  # "gpu" means the training device; "cpu" would pin_memory()
+
+
+def write_tiny_scene(root: Path, n: int = 4, w: int = 16, h: int = 12) -> None:
+    (root / "images").mkdir(parents=True)
+    frames = []
+    rng = np.random.default_rng(0)
+    for i in range(n):
+        Image.fromarray(rng.integers(0, 255, (h, w, 3), dtype=np.uint8)).save(root / "images" / f"{i:03d}.png")
+        c2w = np.eye(4)
+        c2w[0, 3] = 0.1 * i
+        frames.append({"file_path": f"images/{i:03d}.png", "transform_matrix": c2w.tolist()})
+    pts = rng.normal(size=(20, 3))
+    with open(root / "sparse_pc.ply", "w") as f:
+        f.write("ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\n"
+                "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+        for p in pts:
+            f.write(f"{p[0]} {p[1]} {p[2]} 128 128 128\n")
+    meta = {"fl_x": 20.0, "fl_y": 20.0, "cx": w / 2, "cy": h / 2, "w": w, "h": h, "camera_model": "OPENCV",
+            "ply_file_path": "sparse_pc.ply", "frames": frames}
+    (root / "transforms.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.slow
+def test_ns_train_sugar2d_on_cpu_stops_with_not_implemented(tmp_path):
+    write_tiny_scene(tmp_path / "scene")
+    out = run([str(BIN / "ns-train"), "sugar2d", "--data", str(tmp_path / "scene"), "--vis", "tensorboard",
+               "--output-dir", str(tmp_path / "out")], cwd=tmp_path)
+    assert out.returncode == 1
+    assert out.stderr.strip().splitlines()[-1].startswith("not implemented yet: sugar2d stage-1 model")
+    assert "Traceback" not in out.stderr
+
+
+def test_rasterizer_imports_and_renders_without_nerfstudio():
+    code = (
+        "import sys\n"
+        "class Block:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.split('.')[0] in ('nerfstudio', 'sugar2d_method', 'gsplat'):\n"
+        "            raise ImportError('blocked ' + name)\n"
+        "sys.meta_path.insert(0, Block())\n"
+        "import torch, rasterizer_cuda\n"
+        "K = torch.tensor([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]])\n"
+        "r = rasterizer_cuda.rasterize_surfels(torch.tensor([[0.0, 0, 2]]), torch.tensor([[1.0, 0, 0, 0]]),\n"
+        "    torch.tensor([[0.2, 0.2]]), torch.tensor([0.9]), torch.ones(1, 3), torch.eye(4), K, 16, 16)\n"
+        "assert r.alpha.max() > 0.5\n"
+        "assert not any(m.startswith('nerfstudio') for m in sys.modules)\n"
+        "print('ok')\n"
+    )
+    out = run([sys.executable, "-c", code])
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
