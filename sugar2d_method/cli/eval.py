@@ -1,0 +1,93 @@
+"""`sugar2d-eval mesh|oracle`: mesh quality against ground truth."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Optional, Union
+
+import numpy as np
+import open3d as o3d
+import tyro
+
+from sugar2d_method.cli.common import run_cli
+from sugar2d_method.eval.mesh_metrics import MeshMetrics, compare_meshes
+from sugar2d_method.eval.oracle import oracle
+from sugar2d_method.mesh.tsdf import TSDFConfig
+
+
+@dataclass
+class MeshCmd:
+    """Compare a predicted mesh with a ground-truth mesh (same frame)."""
+
+    gt: Path  # ground-truth mesh (.ply/.obj)
+    pred: Path  # predicted mesh
+    samples: int = 200000  # area-weighted surface samples per mesh
+    seed: int = 0
+    json: Optional[Path] = None  # also write the figures as JSON here ("-" = stdout only JSON)
+
+
+@dataclass
+class OracleCmd:
+    """Fuse a synthetic scene's exact GT depth with the method's TSDF settings and evaluate it."""
+
+    scene: tyro.conf.Positional[Path]
+    tsdf: TSDFConfig = field(default_factory=TSDFConfig)
+    samples: int = 200000
+    json: Optional[Path] = None
+    save_mesh: Optional[Path] = None  # write the oracle mesh here
+
+
+def read_mesh(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
+    if not Path(path).is_file():
+        raise ValueError(f"--{what}: no such file {path}")
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    if len(mesh.triangles) == 0:
+        raise ValueError(f"--{what}: {path} has no triangles (not a readable mesh)")
+    return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+
+
+def table(m: MeshMetrics) -> str:
+    rows = [("accuracy (pred->gt)", m.accuracy, m.accuracy_rel), ("completeness (gt->pred)", m.completeness, m.completeness_rel),
+            ("Chamfer", m.chamfer, m.chamfer_rel)]
+    lines = [f"{'metric':<26}{'absolute':>12}{'/ diagonal':>12}"]
+    lines += [f"{name:<26}{a:>12.6f}{r:>12.6f}" for name, a, r in rows]
+    lines += [f"{'F-score @0.5% / @1%':<26}{m.fscore_0_5:>12.4f}{m.fscore_1:>12.4f}",
+              f"{'precision @0.5% / @1%':<26}{m.precision_0_5:>12.4f}{m.precision_1:>12.4f}",
+              f"{'recall @0.5% / @1%':<26}{m.recall_0_5:>12.4f}{m.recall_1:>12.4f}",
+              f"{'normal consistency':<26}{m.normal_consistency:>12.4f}",
+              f"{'GT bbox diagonal':<26}{m.diagonal:>12.6f}"]
+    return "\n".join(lines)
+
+
+def report(result: dict, m: MeshMetrics, json_path: Optional[Path]) -> None:
+    if json_path is not None and str(json_path) == "-":
+        print(json.dumps(result, indent=2))
+        return
+    print(table(m))
+    if json_path is not None:
+        tmp = Path(str(json_path) + ".tmp")
+        tmp.write_text(json.dumps(result, indent=2))
+        tmp.replace(json_path)
+
+
+def entrypoint() -> None:
+    def main() -> None:
+        cmd = tyro.cli(Union[Annotated[MeshCmd, tyro.conf.subcommand("mesh")], Annotated[OracleCmd, tyro.conf.subcommand("oracle")]])
+        if isinstance(cmd, MeshCmd):
+            gt_v, gt_f = read_mesh(cmd.gt, "gt")
+            pr_v, pr_f = read_mesh(cmd.pred, "pred")
+            m = compare_meshes(gt_v, gt_f, pr_v, pr_f, samples=cmd.samples, seed=cmd.seed)
+            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict()}, m, cmd.json)
+        else:
+            m, settings, mesh = oracle(cmd.scene, cmd.tsdf, cmd.samples)
+            if cmd.save_mesh is not None:
+                o3d.io.write_triangle_mesh(str(cmd.save_mesh), mesh)
+            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict()}, m, cmd.json)
+
+    run_cli("sugar2d-eval", main)
+
+
+if __name__ == "__main__":
+    entrypoint()

@@ -1,0 +1,1 @@
+"""Mesh extraction: TSDF fusion of rendered depth, clean-up."""

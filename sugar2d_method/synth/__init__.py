@@ -1,0 +1,1 @@
+"""Synthetic benchmark scenes with exact ground truth (bundled meshes, real photo textures)."""

@@ -1,0 +1,160 @@
+"""Write a complete nerfstudio-data scene with exact ground truth (`sugar2d-synth`).
+
+Layout of OUT:
+  transforms.json          OpenCV pinhole intrinsics, camera-to-world in nerfstudio's (OpenGL) axes
+  images/frame_XXXXX.png   rendered photos
+  masks/frame_XXXXX.png    object masks (255 = object), referenced by each frame's mask_path
+  sparse_pc.ply            SfM-like sparse points with colours (ply_file_path)
+  gt_mesh.ply              the ground-truth object surface seen by at least one camera (as DTU's
+                           observation mask restricts its GT), in the same world frame
+  gt/depth/frame_XXXXX.npy exact z-depth [H,W] float32 (0 = no surface)
+  gt/normal/frame_XXXXX.npy exact world normals [H,W,3] float32, facing the camera
+The ground-truth maps are for testing the prior pipeline; nothing uses them as priors by default.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import open3d as o3d
+from PIL import Image
+
+from .cameras import hemisphere_cameras
+from .meshes import load_gt_mesh
+from .render import SceneRenderer
+
+TEXTURES = ("astronaut", "coffee", "chelsea", "rocket")
+PLANE_TEXTURE = "gravel"
+OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+@dataclass
+class SynthConfig:
+    """What `sugar2d-synth` renders."""
+
+    mesh: str = "bunny"  # bundled mesh name or a mesh file path
+    views: int = 48  # number of cameras on the frontal cap (DTU has 49 or 64)
+    width: int = 320
+    height: int = 240
+    texture: str = "astronaut"  # scikit-image photo used as the object texture
+    seed: int = 0
+    background: Literal["none", "plane"] = "none"  # "plane": a gravel-textured ground plane (helps SfM)
+    camera_distance: float = 3.0  # in object radii (the object is scaled to radius 1)
+    azimuth_deg: float = 75.0  # cameras within ±this azimuth of the front
+    elevation_min_deg: float = 5.0  # camera elevations above the ground (DTU-like frontal sector)
+    elevation_max_deg: float = 60.0
+    fov_deg: float = 45.0  # horizontal field of view
+    sparse_points_per_view: int = 150  # SfM-like points sampled per view on the visible surface
+    sparse_noise: float = 0.003  # Gaussian noise of the sparse points (object radii)
+    sparse_outlier_fraction: float = 0.02  # uniform outliers in the scene box
+
+
+def photo(name: str) -> np.ndarray:
+    """A real photo shipped with scikit-image, as float RGB in [0,1]."""
+    import skimage.data
+
+    if not hasattr(skimage.data, name):
+        raise ValueError(f"--texture: unknown scikit-image photo {name!r}; try one of {', '.join(TEXTURES)}")
+    img = np.asarray(getattr(skimage.data, name)(), dtype=np.float64) / 255.0
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., :3]
+
+
+def intrinsics(cfg: SynthConfig) -> np.ndarray:
+    f = 0.5 * cfg.width / np.tan(np.radians(cfg.fov_deg) / 2)
+    return np.array([[f, 0, cfg.width / 2], [0, f, cfg.height / 2], [0, 0, 1.0]])
+
+
+def _sparse_points(views: list, c2ws: np.ndarray, K: np.ndarray, cfg: SynthConfig, rng: np.random.Generator):
+    """Points on the visible surface as SfM would give them: back-projected GT depth at random
+    hit pixels, Gaussian noise, a fraction of uniform outliers; colours from the photos."""
+    pts, cols = [], []
+    for view, c2w in zip(views, c2ws):
+        rows, cols_idx = np.nonzero(view.depth > 0)
+        if len(rows) == 0:
+            continue
+        pick = rng.choice(len(rows), size=min(cfg.sparse_points_per_view, len(rows)), replace=False)
+        r, c = rows[pick], cols_idx[pick]
+        z = view.depth[r, c].astype(np.float64)
+        cam = np.stack([(c + 0.5 - K[0, 2]) / K[0, 0] * z, (r + 0.5 - K[1, 2]) / K[1, 1] * z, z], -1)
+        pts.append(cam @ c2w[:3, :3].T + c2w[:3, 3])
+        cols.append(view.rgb[r, c])
+    pts = np.concatenate(pts) + rng.normal(scale=cfg.sparse_noise, size=(sum(len(p) for p in pts), 3))
+    cols = np.concatenate(cols)
+    n_out = int(round(cfg.sparse_outlier_fraction * len(pts)))
+    outliers = rng.uniform(-1.5, 1.5, size=(n_out, 3))
+    return np.concatenate([pts, outliers]), np.concatenate([cols, rng.integers(0, 256, size=(n_out, 3), dtype=np.uint8)])
+
+
+def _write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    pc.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
+    if not o3d.io.write_point_cloud(str(path), pc):
+        raise OSError(f"cannot write {path}")
+
+
+def write_scene(out: Path, cfg: SynthConfig) -> dict:
+    """Render and write the scene to `out` (must not exist or be empty), atomically: everything is
+    written to a temporary folder beside it and renamed at the end. Returns a short summary."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"OUT: {out} exists and is not an empty folder; choose a new folder")
+    if cfg.views < 3:
+        raise ValueError(f"--views: expected at least 3 views, got {cfg.views}")
+    if cfg.width < 8 or cfg.height < 8:
+        raise ValueError(f"--width/--height: expected at least 8 px, got {cfg.width}x{cfg.height}")
+    mesh = load_gt_mesh(cfg.mesh)
+    texture = photo(cfg.texture)
+    renderer = SceneRenderer(mesh, texture, photo(PLANE_TEXTURE) if cfg.background == "plane" else None)
+    rng = np.random.default_rng(cfg.seed)
+    c2ws = hemisphere_cameras(cfg.views, cfg.camera_distance, cfg.azimuth_deg, (cfg.elevation_min_deg, cfg.elevation_max_deg), rng)
+    K = intrinsics(cfg)
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        for sub in ("images", "masks", "gt/depth", "gt/normal"):
+            (tmp / sub).mkdir(parents=True)
+        views, frames = [], []
+        for i, c2w in enumerate(c2ws):
+            view = renderer.render(c2w, K, cfg.width, cfg.height)
+            views.append(view)
+            name = f"frame_{i:05d}"
+            Image.fromarray(view.rgb).save(tmp / "images" / f"{name}.png")
+            Image.fromarray(view.mask.astype(np.uint8) * 255).save(tmp / "masks" / f"{name}.png")
+            np.save(tmp / "gt" / "depth" / f"{name}.npy", view.depth)
+            np.save(tmp / "gt" / "normal" / f"{name}.npy", view.normal)
+            frames.append({"file_path": f"images/{name}.png", "mask_path": f"masks/{name}.png",
+                           "transform_matrix": (c2w @ OPENGL_FROM_OPENCV).tolist()})
+        xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
+        _write_ply_points(tmp / "sparse_pc.ply", xyz, rgb)
+        seen = np.unique(np.concatenate([v.seen_faces for v in views]))
+        gt = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces[seen]))
+        gt.remove_unreferenced_vertices()
+        if not o3d.io.write_triangle_mesh(str(tmp / "gt_mesh.ply"), gt):
+            raise OSError(f"cannot write {tmp / 'gt_mesh.ply'}")
+        meta = {
+            "camera_model": "OPENCV", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
+            "w": cfg.width, "h": cfg.height, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
+            "ply_file_path": "sparse_pc.ply", "frames": frames,
+            "sugar2d_synth": {**{f.name: getattr(cfg, f.name) for f in fields(SynthConfig)}, "gt_mesh": "gt_mesh.ply", "gt_depth_dir": "gt/depth", "gt_normal_dir": "gt/normal",
+                              "mesh_source": Path(mesh.source).name},
+        }
+        (tmp / "transforms.json").write_text(json.dumps(meta, indent=2))
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    coverage = float(np.mean([v.mask.mean() for v in views]))
+    return {"views": len(views), "sparse_points": len(xyz), "mean_mask_coverage": coverage,
+            "seen_faces": len(seen), "faces": len(mesh.faces)}

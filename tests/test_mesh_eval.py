@@ -1,0 +1,134 @@
+"""sugar2d-eval mesh / oracle, TSDF fusion and clean-up on meshes with known answers."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from sugar2d_method.eval.mesh_metrics import compare_meshes
+from sugar2d_method.eval.oracle import oracle
+from sugar2d_method.mesh.cleanup import keep_largest_components
+from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
+from sugar2d_method.synth.scene import SynthConfig, write_scene
+
+
+def grid_plane(n: int = 20, z: float = 0.0):
+    xs = np.linspace(0, 1, n + 1)
+    v = np.array([[x, y, z] for y in xs for x in xs])
+    f = []
+    for i in range(n):
+        for j in range(n):
+            a = i * (n + 1) + j
+            f += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
+    return v, np.array(f)
+
+
+def sphere(r: float):
+    m = o3d.geometry.TriangleMesh.create_sphere(radius=r, resolution=60)
+    return np.asarray(m.vertices), np.asarray(m.triangles)
+
+
+def test_mesh_against_itself():
+    v, f = sphere(1.0)
+    m = compare_meshes(v, f, v, f, samples=100000)
+    assert m.chamfer < 2e-3 * m.diagonal
+    assert m.fscore_0_5 == 1.0 and m.fscore_1 == 1.0
+    assert m.normal_consistency > 0.999
+
+
+def test_known_offset_of_a_plane():
+    v, f = grid_plane()
+    shifted = v + np.array([0, 0, 0.01])
+    m = compare_meshes(v, f, shifted, f, samples=100000)
+    assert m.accuracy == pytest.approx(0.01, rel=0.02)
+    assert m.completeness == pytest.approx(0.01, rel=0.02)
+    # thresholds: 0.5% and 1% of the diagonal sqrt(2): 0.0071 < 0.01 < 0.0141
+    assert m.fscore_0_5 == 0.0 and m.fscore_1 == 1.0
+    assert m.chamfer_rel == pytest.approx(0.01 / np.sqrt(2), rel=0.02)
+
+
+def test_known_scale_of_a_sphere():
+    v, f = sphere(1.0)
+    v2, f2 = sphere(1.05)
+    m = compare_meshes(v, f, v2, f2, samples=100000)
+    assert m.accuracy == pytest.approx(0.05, rel=0.03) and m.completeness == pytest.approx(0.05, rel=0.03)
+
+
+def test_noise_lowers_normal_consistency_not_much_distance():
+    v, f = sphere(1.0)
+    rng = np.random.default_rng(0)
+    noisy = v + rng.normal(scale=0.003, size=v.shape)
+    m = compare_meshes(v, f, noisy, f, samples=100000)
+    assert 0.001 < m.accuracy < 0.004
+    assert m.normal_consistency < 0.99
+
+
+def test_cleanup_removes_planted_islands():
+    big = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=30)
+    island = o3d.geometry.TriangleMesh.create_tetrahedron(radius=0.05).translate((3, 0, 0))
+    island2 = o3d.geometry.TriangleMesh.create_box(0.1, 0.1, 0.1).translate((-3, 0, 0))
+    out = keep_largest_components(big + island + island2)
+    assert len(out.triangles) == len(big.triangles)
+    assert np.asarray(out.vertices)[:, 0].max() < 1.01
+    two = keep_largest_components(big + big.translate((5, 0, 0), relative=True) + island, count=2)
+    assert len(two.triangles) == 2 * len(big.triangles)
+
+
+@pytest.fixture(scope="module")
+def small_scene(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("oracle") / "bunny"
+    write_scene(out, SynthConfig(views=16, width=128, height=96))
+    return out
+
+
+def test_oracle_recovers_the_visible_surface(small_scene):
+    m, settings, mesh = oracle(small_scene, samples=50000)
+    assert settings.sdf_trunc == pytest.approx(5 * settings.voxel_size)
+    assert settings.depth_trunc == pytest.approx(6.0, rel=0.02)  # 2 x camera distance (3 object radii)
+    assert m.precision_1 > 0.99 and m.fscore_1 > 0.85
+    assert m.chamfer_rel < 0.01
+
+
+def test_tsdf_empty_result_is_an_error():
+    K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
+    settings = TSDFSettings(voxel_size=0.01, sdf_trunc=0.05, depth_trunc=1.0, weight_threshold=1.0)
+    far = [(np.full((24, 32), 5.0, np.float32), np.zeros((24, 32, 3), np.uint8), K, np.eye(4))]
+    with pytest.raises(ValueError, match="TSDF fusion"):
+        fuse(far, settings)
+
+
+def test_tsdf_of_a_plane_is_flat():
+    K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
+    views = []
+    for dx in (-0.1, 0.0, 0.1):
+        w2c = np.eye(4)
+        w2c[0, 3] = dx
+        views.append((np.full((24, 32), 1.0, np.float32), np.full((24, 32, 3), 128, np.uint8), K, w2c))
+    settings = resolve_settings(TSDFConfig(voxel_size=0.01, depth_trunc=3.0), np.stack([np.linalg.inv(v[3]) for v in views]))
+    mesh = fuse(views, settings)
+    z = np.asarray(mesh.vertices)[:, 2]
+    assert np.abs(z - 1.0).max() < 0.01
+
+
+def test_cli_mesh_json_and_bad_input(tmp_path):
+    v, f = sphere(1.0)
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
+    o3d.io.write_triangle_mesh(str(tmp_path / "a.ply"), m)
+    exe = str(Path(sys.executable).parent / "sugar2d-eval")
+    out = subprocess.run([exe, "mesh", "--gt", str(tmp_path / "a.ply"), "--pred", str(tmp_path / "a.ply"),
+                          "--samples", "20000", "--json", str(tmp_path / "m.json")], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert "Chamfer" in out.stdout
+    data = json.loads((tmp_path / "m.json").read_text())
+    assert data["fscore_1"] == 1.0 and data["samples"] == 20000
+    (tmp_path / "empty.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    bad = subprocess.run([exe, "mesh", "--gt", str(tmp_path / "a.ply"), "--pred", str(tmp_path / "empty.ply")], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("sugar2d-eval: error: --pred:")
+    missing = subprocess.run([exe, "oracle", str(tmp_path)], capture_output=True, text=True)
+    assert missing.returncode == 2 and "transforms.json not found" in missing.stderr
