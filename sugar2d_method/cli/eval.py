@@ -1,4 +1,4 @@
-"""`sugar2d-eval mesh|oracle`: mesh quality against ground truth."""
+"""`sugar2d-eval mesh|oracle|dtu`: mesh quality against ground truth."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import open3d as o3d
 import tyro
 
 from sugar2d_method.cli.common import run_cli
+from sugar2d_method.eval.dtu import evaluate_dtu
 from sugar2d_method.eval.mesh_metrics import MeshMetrics, compare_meshes
 from sugar2d_method.eval.oracle import oracle
 from sugar2d_method.mesh.tsdf import TSDFConfig
@@ -39,6 +40,18 @@ class OracleCmd:
     save_mesh: Optional[Path] = None  # write the oracle mesh here
 
 
+@dataclass
+class DTUCmd:
+    """DTU Chamfer distance (mm) with 2DGS's protocol; the mesh is in the cameras' normalised frame."""
+
+    scan: int  # DTU scan id, e.g. 24
+    mesh: Path  # the reconstructed mesh (normalised IDR frame of cameras.npz)
+    dtu_root: Path  # folder with ObsMask/ and Points/stl/ of the official DTU evaluation data
+    masks: Path  # the scan's mask/ folder (one image per camera)
+    cameras: Path  # the scan's cameras.npz (world_mat_i, scale_mat_i)
+    json: Optional[Path] = None
+
+
 def read_mesh(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
     if not Path(path).is_file():
         raise ValueError(f"--{what}: no such file {path}")
@@ -61,11 +74,11 @@ def table(m: MeshMetrics) -> str:
     return "\n".join(lines)
 
 
-def report(result: dict, m: MeshMetrics, json_path: Optional[Path]) -> None:
+def report(result: dict, text: str, json_path: Optional[Path]) -> None:
     if json_path is not None and str(json_path) == "-":
         print(json.dumps(result, indent=2))
         return
-    print(table(m))
+    print(text)
     if json_path is not None:
         tmp = Path(str(json_path) + ".tmp")
         tmp.write_text(json.dumps(result, indent=2))
@@ -74,17 +87,22 @@ def report(result: dict, m: MeshMetrics, json_path: Optional[Path]) -> None:
 
 def entrypoint() -> None:
     def main() -> None:
-        cmd = tyro.cli(Union[Annotated[MeshCmd, tyro.conf.subcommand("mesh")], Annotated[OracleCmd, tyro.conf.subcommand("oracle")]])
+        cmd = tyro.cli(Union[Annotated[MeshCmd, tyro.conf.subcommand("mesh")], Annotated[OracleCmd, tyro.conf.subcommand("oracle")],
+                             Annotated[DTUCmd, tyro.conf.subcommand("dtu")]])
         if isinstance(cmd, MeshCmd):
             gt_v, gt_f = read_mesh(cmd.gt, "gt")
             pr_v, pr_f = read_mesh(cmd.pred, "pred")
             m = compare_meshes(gt_v, gt_f, pr_v, pr_f, samples=cmd.samples, seed=cmd.seed)
-            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict()}, m, cmd.json)
+            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict()}, table(m), cmd.json)
+        elif isinstance(cmd, DTUCmd):
+            r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
+            text = f"scan {cmd.scan}: accuracy {r.accuracy:.3f} mm, completeness {r.completeness:.3f} mm, Chamfer {r.chamfer:.3f} mm"
+            report({"scan": cmd.scan, "mesh": str(cmd.mesh), **vars(r)}, text, cmd.json)
         else:
             m, settings, mesh = oracle(cmd.scene, cmd.tsdf, cmd.samples)
             if cmd.save_mesh is not None:
                 o3d.io.write_triangle_mesh(str(cmd.save_mesh), mesh)
-            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict()}, m, cmd.json)
+            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict()}, table(m), cmd.json)
 
     run_cli("sugar2d-eval", main)
 
