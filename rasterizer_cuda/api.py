@@ -107,6 +107,15 @@ def _check_splats(means: Tensor, opacities: Tensor, colors: Tensor, sh_degree: O
     return 3
 
 
+def _check_rotation_scale(quats: Tensor, scales: Tensor, n_scales: int, n: int, dtype: torch.dtype, device: torch.device) -> None:
+    _check_tensor("quats", quats, (n, 4), dtype, device)
+    if (quats.norm(dim=1) == 0).any():
+        raise ValueError("quats: contains a zero quaternion")
+    _check_tensor("scales", scales, (n, n_scales), dtype, device)
+    if (scales <= 0).any():
+        raise ValueError("scales: expected positive values (after the exp)")
+
+
 def _background(background: Optional[Tensor], channels: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     if background is None:
         return torch.zeros(channels, dtype=dtype, device=device)
@@ -139,12 +148,7 @@ def rasterize_surfels(
     """
     channels = _check_splats(means, opacities, colors, sh_degree)
     n, dtype, device = means.shape[0], means.dtype, means.device
-    _check_tensor("quats", quats, (n, 4), dtype, device)
-    if (quats.norm(dim=1) == 0).any():
-        raise ValueError("quats: contains a zero quaternion")
-    _check_tensor("scales", scales, (n, 2), dtype, device)
-    if (scales <= 0).any():
-        raise ValueError("scales: expected positive values (after the exp)")
+    _check_rotation_scale(quats, scales, 2, n, dtype, device)
     _check_camera(viewmat, K, width, height, near, far, dtype, device)
     bg = _background(background, channels, dtype, device)
     _choose_backend(backend)
@@ -180,12 +184,7 @@ def rasterize_gaussians(
     if covars is None:
         if quats is None or scales is None:
             raise ValueError("quats/scales: required unless covars is given")
-        _check_tensor("quats", quats, (n, 4), dtype, device)
-        if (quats.norm(dim=1) == 0).any():
-            raise ValueError("quats: contains a zero quaternion")
-        _check_tensor("scales", scales, (n, 3), dtype, device)
-        if (scales <= 0).any():
-            raise ValueError("scales: expected positive values (after the exp)")
+        _check_rotation_scale(quats, scales, 3, n, dtype, device)
     else:
         if quats is not None or scales is not None:
             raise ValueError("covars: give either covars or quats+scales, not both")

@@ -14,6 +14,7 @@ from PIL import Image
 from scipy.io import savemat
 
 from sugar2d_method.eval.dtu import cull_mesh, evaluate_dtu
+from tests.helpers import grid_plane
 
 W, H = 160, 120
 SCALE = 20.0  # normalised -> DTU mm
@@ -35,17 +36,6 @@ def world_mat(cam_pos: np.ndarray) -> np.ndarray:
     P_norm = np.eye(4)
     P_norm[:3, :4] = K @ np.concatenate([R, t[:, None]], 1)
     return P_norm @ np.linalg.inv(scale_mat())
-
-
-def grid_plane(n: int, z: float) -> tuple[np.ndarray, np.ndarray]:
-    xs = np.linspace(-1, 1, n + 1)
-    v = np.array([[x, y, z] for y in xs for x in xs])
-    f = []
-    for i in range(n):
-        for j in range(n):
-            a = i * (n + 1) + j
-            f += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
-    return v, np.array(f)
 
 
 @pytest.fixture()
@@ -76,7 +66,7 @@ def write_mesh(path: Path, v: np.ndarray, f: np.ndarray) -> Path:
 
 
 def test_plane_shifted_by_one_millimetre(standin):
-    v, f = grid_plane(40, 1.0 / SCALE)  # 1 mm above the GT plane in DTU units
+    v, f = grid_plane(40, 1.0 / SCALE, -1.0, 1.0)  # 1 mm above the GT plane in DTU units
     mesh = write_mesh(standin / "mesh.ply", v, f)
     r = evaluate_dtu(1, mesh, standin, standin / "scan1" / "mask", standin / "scan1" / "cameras.npz")
     assert r.accuracy == pytest.approx(1.0, abs=0.01)
@@ -86,8 +76,8 @@ def test_plane_shifted_by_one_millimetre(standin):
 
 
 def test_exact_mesh_scores_near_zero_and_outliers_beyond_20mm_are_ignored(standin):
-    v, f = grid_plane(40, 0.0)
-    far_v, far_f = grid_plane(2, 30.0 / SCALE)  # a small sheet 30 mm above, inside the ObsMask: beyond MAX_DIST
+    v, f = grid_plane(40, 0.0, -1.0, 1.0)
+    far_v, far_f = grid_plane(2, 30.0 / SCALE, -1.0, 1.0)  # a small sheet 30 mm above, inside the ObsMask: beyond MAX_DIST
     far_v[:, :2] *= 0.2
     mesh = write_mesh(standin / "mesh.ply", np.concatenate([v, far_v]), np.concatenate([f, far_f + len(v)]))
     r = evaluate_dtu(1, mesh, standin, standin / "scan1" / "mask", standin / "scan1" / "cameras.npz")
@@ -98,18 +88,20 @@ def test_culling_drops_vertices_outside_the_dilated_masks(standin):
     cams = dict(np.load(standin / "scan1" / "cameras.npz"))
     masks = [np.ones((H, W), bool), np.ones((H, W), bool)]
     masks[0][:, : W // 2] = False
-    v, f = grid_plane(40, 0.0)
+    v, f = grid_plane(40, 0.0, -1.0, 1.0)
     kv, kf = cull_mesh(v, f, cams, masks)
-    # camera 0 at (0,0,3) with f=100: u = 80 + 100 x / 3; kept iff u >= 80 - 24 (dilation) or off-image
+    # camera 0 at (0,0,3), f=100: u = 80 + 100 x / 3 (always on-image here); the mask is empty left of
+    # column 80 and the 24 px dilation brings it to column 56
     u = W / 2 + 100 * v[:, 0] / 3
-    expected = (np.round(u) >= W // 2 - 24) | (u < 0) | (u > W - 1)
-    assert len(kv) == expected.sum() or len(kv) < len(v)
-    assert kv[:, 0].min() >= (W // 2 - 24 - 1 - W / 2) * 3 / 100
-    assert len(kv) < len(v) and len(kf) > 0
+    expected = np.round(u) >= W // 2 - 24
+    expected_faces = f[expected[f].all(1)]
+    assert len(kf) == len(expected_faces) and len(kv) == len(np.unique(expected_faces))
+    assert 0 < len(kf) < len(f)
+    assert kv[:, 0].min() == pytest.approx(v[expected, 0].min())
 
 
 def test_cli_and_missing_files(standin, tmp_path):
-    v, f = grid_plane(20, 1.0 / SCALE)
+    v, f = grid_plane(20, 1.0 / SCALE, -1.0, 1.0)
     mesh = write_mesh(standin / "mesh.ply", v, f)
     exe = str(Path(sys.executable).parent / "sugar2d-eval")
     args = [exe, "dtu", "--scan", "1", "--mesh", str(mesh), "--dtu-root", str(standin), "--masks", str(standin / "scan1" / "mask"),

@@ -16,17 +16,9 @@ from sugar2d_method.eval.oracle import oracle
 from sugar2d_method.mesh.cleanup import keep_largest_components
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
 from sugar2d_method.synth.scene import SynthConfig, write_scene
+from tests.helpers import grid_plane
 
 
-def grid_plane(n: int = 20, z: float = 0.0):
-    xs = np.linspace(0, 1, n + 1)
-    v = np.array([[x, y, z] for y in xs for x in xs])
-    f = []
-    for i in range(n):
-        for j in range(n):
-            a = i * (n + 1) + j
-            f += [[a, a + 1, a + n + 2], [a, a + n + 2, a + n + 1]]
-    return v, np.array(f)
 
 
 def sphere(r: float):
@@ -43,7 +35,7 @@ def test_mesh_against_itself():
 
 
 def test_known_offset_of_a_plane():
-    v, f = grid_plane()
+    v, f = grid_plane(20, 0.0, 0.0, 1.0)
     shifted = v + np.array([0, 0, 0.01])
     m = compare_meshes(v, f, shifted, f, samples=100000)
     assert m.accuracy == pytest.approx(0.01, rel=0.02)
