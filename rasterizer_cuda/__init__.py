@@ -3,12 +3,11 @@
 Needs only torch. The PyTorch reference backend (`backend="torch"`) is exact and runs anywhere.
 """
 
-from .api import GaussianRender, SurfelRender, cuda_available, normal_from_depth, rasterize_gaussians, rasterize_surfels
+from .api import GaussianRender, SurfelRender, normal_from_depth, rasterize_gaussians, rasterize_surfels
 
 __all__ = [
     "GaussianRender",
     "SurfelRender",
-    "cuda_available",
     "normal_from_depth",
     "rasterize_gaussians",
     "rasterize_surfels",

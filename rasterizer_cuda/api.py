@@ -44,11 +44,6 @@ class GaussianRender:
     radii: Tensor  # [N]
 
 
-def cuda_available() -> bool:
-    """True when the compiled CUDA extension can be used (it is not part of this build yet)."""
-    return False
-
-
 def _choose_backend(backend: str) -> str:
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")

@@ -1,13 +1,9 @@
-"""pytest set-up: `gpu` tests are skipped without CUDA; tests run on the CPU with few threads."""
+"""pytest set-up: `gpu` tests are skipped without CUDA."""
 
 from __future__ import annotations
 
-import os
-
 import pytest
 import torch
-
-os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

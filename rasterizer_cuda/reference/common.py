@@ -107,15 +107,6 @@ def ndc_depth(z: Tensor, near: float, far: float) -> Tensor:
     return (far / (far - near)) * (1.0 - near / z)
 
 
-def pixel_centers(width: int, height: int, dtype: torch.dtype, device: torch.device) -> tuple[Tensor, Tensor]:
-    """Pixel-centre coordinates (x = col + 0.5, y = row + 0.5), each [H,W]: OpenCV/nerfstudio."""
-    ys, xs = torch.meshgrid(
-        torch.arange(height, dtype=dtype, device=device) + 0.5,
-        torch.arange(width, dtype=dtype, device=device) + 0.5,
-        indexing="ij",
-    )
-    return xs, ys
-
 
 def pixel_range(lo: Tensor, hi: Tensor, size: int) -> tuple[Tensor, Tensor]:
     """Integer pixel indices [first, last] whose centres (i + 0.5) lie in the interval [lo, hi],
