@@ -12,11 +12,9 @@ import open3d as o3d
 from PIL import Image
 
 from sugar2d_method.eval.mesh_metrics import MeshMetrics, compare_meshes
+from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.mesh.cleanup import keep_largest_components
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
-
-OPENCV_FROM_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])
-
 
 def load_transforms(scene: Path) -> dict:
     path = Path(scene) / "transforms.json"
@@ -32,7 +30,7 @@ def frame_camera(meta: dict, frame: dict) -> tuple[np.ndarray, np.ndarray]:
     """Pixel intrinsics [3,3] and OpenCV camera-to-world [4,4] of a transforms.json frame."""
     get = lambda k: frame.get(k, meta.get(k))
     K = np.array([[get("fl_x"), 0, get("cx")], [0, get("fl_y"), get("cy")], [0, 0, 1.0]], dtype=np.float64)
-    return K, np.asarray(frame["transform_matrix"], dtype=np.float64) @ OPENCV_FROM_OPENGL
+    return K, np.asarray(frame["transform_matrix"], dtype=np.float64) @ FLIP_YZ
 
 
 def gt_views(scene: Path, meta: dict) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:

@@ -55,7 +55,6 @@ class SceneRenderer:
         if plane_texture is not None:
             y = float(mesh.vertices[:, 1].min()) - 1e-3
             s = 4.0
-            self.plane_y = y
             pv = np.array([[-s, y, -s], [s, y, -s], [s, y, s], [-s, y, s]], dtype=np.float32)
             self.scene.add_triangles(o3d.core.Tensor(pv), o3d.core.Tensor(np.array([[0, 2, 1], [0, 3, 2]], dtype=np.uint32)))
 
@@ -67,7 +66,8 @@ class SceneRenderer:
         rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).astype(np.float32)
         hit = self.scene.cast_rays(o3d.core.Tensor(rays))
         return {"t": hit["t_hit"].numpy(), "geom": hit["geometry_ids"].numpy(), "prim": hit["primitive_ids"].numpy(),
-                "bary": hit["primitive_uvs"].numpy(), "normal": hit["primitive_normals"].numpy(), "dirs": dirs}
+                "bary": hit["primitive_uvs"].numpy(), "normal": hit["primitive_normals"].numpy(), "dirs": dirs,
+                "origin": c2w[:3, 3]}
 
     def _shade(self, hit: dict) -> np.ndarray:
         """Linear RGB in [0,1] of the hits (black where nothing is hit)."""
@@ -83,8 +83,7 @@ class SceneRenderer:
         if self.plane_texture is not None:
             pl = found & (hit["geom"] == PLANE_ID)
             if pl.any():
-                origin = hit["origin"]
-                world = origin + points[pl]
+                world = hit["origin"] + points[pl]
                 out[pl] = bilinear(self.plane_texture, world[:, [0, 2]] / 2.0) * shade[pl, None]
         return out
 
@@ -109,7 +108,6 @@ class SceneRenderer:
         for ox in (0.25, 0.75):
             for oy in (0.25, 0.75):
                 hit = self._cast(c2w, K, jj + ox, ii + oy)
-                hit["origin"] = c2w[:3, 3]
                 rgb += self._shade(hit) / 4
                 seen.append(hit["prim"][np.isfinite(hit["t"]) & (hit["geom"] == OBJECT_ID)])
         centre = self._cast(c2w, K, jj + 0.5, ii + 0.5)

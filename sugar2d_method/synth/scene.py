@@ -26,13 +26,14 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
+from sugar2d_method.frames import FLIP_YZ
+
 from .cameras import hemisphere_cameras
 from .meshes import load_gt_mesh
 from .render import SceneRenderer
 
 TEXTURES = ("astronaut", "coffee", "chelsea", "rocket")
 PLANE_TEXTURE = "gravel"
-OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 
 
 @dataclass
@@ -133,7 +134,7 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
             np.save(tmp / "gt" / "depth" / f"{name}.npy", view.depth)
             np.save(tmp / "gt" / "normal" / f"{name}.npy", view.normal)
             frames.append({"file_path": f"images/{name}.png", "mask_path": f"masks/{name}.png",
-                           "transform_matrix": (c2w @ OPENGL_FROM_OPENCV).tolist()})
+                           "transform_matrix": (c2w @ FLIP_YZ).tolist()})
         xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
         _write_ply_points(tmp / "sparse_pc.ply", xyz, rgb)
         seen = np.unique(np.concatenate([v.seen_faces for v in views]))
