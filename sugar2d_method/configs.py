@@ -10,11 +10,13 @@ from nerfstudio.engine.trainer import TrainerConfig
 from nerfstudio.pipelines.base_pipeline import VanillaPipelineConfig
 from nerfstudio.plugins.types import MethodSpecification
 
+from sugar2d_method.checkpoints import allow_numpy_scalars
 from sugar2d_method.data.datamanager import Sugar2DDataManagerConfig
 from sugar2d_method.device import default_device_type
 from sugar2d_method.stage1.model import Sugar2DModelConfig
 
 STAGE1_ITERATIONS = 30000  # paper: 30k iterations of stage 1
+allow_numpy_scalars()  # nerfstudio 1.1.5 checkpoints under torch >= 2.6 (see checkpoints.py)
 
 
 def _adam(lr: float, final: float | None = None) -> dict:

@@ -1,17 +1,50 @@
-"""The sugar2d datamanager: nerfstudio's full-image datamanager, safe on a CPU-only machine.
+"""The sugar2d datamanager: full images with their masks and prior depth/normal maps.
 
-nerfstudio 1.1.5 switches image caching to "cpu" above 500 training images, and "cpu" caching
-calls `pin_memory()`, which fails without a CUDA driver. On a CPU device this datamanager caches
-on the device itself (the "gpu" path, which just moves tensors to `self.device`).
+- Priors (layout in `priors.py`) are validated once for every image of the scene, then served as
+  `prior_depth` [H,W,1] and `prior_normal` [H,W,3] beside `image` (and `mask`). nerfstudio
+  undistorts images and rewrites the intrinsics; the priors go through the same undistortion
+  (nerfstudio's own function, same camera), so they stay pixel-aligned with what the model sees.
+- nerfstudio 1.1.5 switches image caching to "cpu" above 500 training images, and "cpu" caching
+  calls `pin_memory()`, which fails without a CUDA driver. On a CPU device this datamanager caches
+  on the device itself (the "gpu" path, which just moves tensors to `self.device`).
+- `train_dataset.metadata["prior_views"]` is a callable returning the undistorted training views
+  (`PriorView`), which the model uses for its prior-guided initialisation.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
-from typing import Dict, List, Literal, Type
+from pathlib import Path
+from typing import Dict, List, Literal, Optional, Type
 
+import numpy as np
 import torch
-from nerfstudio.data.datamanagers.full_images_datamanager import FullImageDatamanager, FullImageDatamanagerConfig
+from nerfstudio.cameras.cameras import Cameras
+from nerfstudio.data.datamanagers.full_images_datamanager import (
+    FullImageDatamanager,
+    FullImageDatamanagerConfig,
+    _undistort_image,
+)
+from nerfstudio.data.dataparsers.base_dataparser import DataparserOutputs
+from PIL import Image
+
+from sugar2d_method.frames import FLIP_YZ
+
+from .dataset import Sugar2DDataset
+from .priors import PriorFiles, find_prior_files
+
+
+@dataclass
+class PriorView:
+    """One undistorted training view, in nerfstudio's normalised world frame (OpenCV camera axes)."""
+
+    K: np.ndarray  # [3,3] pixel intrinsics (pixel centres at +0.5)
+    c2w: np.ndarray  # [4,4] camera-to-world, OpenCV axes
+    image: np.ndarray  # [H,W,3] float in [0,1]
+    depth: np.ndarray  # [H,W] prior z-depth, 0 = none
+    normal: np.ndarray  # [H,W,3] prior normal in the camera frame, 0 = none
+    mask: Optional[np.ndarray]  # [H,W] bool object mask, or None
 
 
 @dataclass
@@ -19,16 +52,101 @@ class Sugar2DDataManagerConfig(FullImageDatamanagerConfig):
     """Full-image datamanager for sugar2d."""
 
     _target: Type = field(default_factory=lambda: Sugar2DDataManager)
+    load_priors: bool = True  # serve prior depth/normal maps (paper §2.1); off for plain 2DGS
+    priors_dir: Optional[Path] = None  # folder with depth/ and normal/; default <data>/priors
 
 
-class Sugar2DDataManager(FullImageDatamanager):
-    """Full images and cameras, cached where pinning memory is possible."""
+class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
+    """Full images, masks and priors, cached where pinning memory is possible."""
 
     config: Sugar2DDataManagerConfig
 
+    def __init__(self, config: Sugar2DDataManagerConfig, *args, **kwargs) -> None:
+        self._priors: Optional[PriorFiles] = None
+        self._priors_checked = False
+        super().__init__(config, *args, **kwargs)
+        if self._priors is not None:
+            self.train_dataset.metadata["prior_views"] = self.prior_views
+        elif self.config.load_priors:
+            self.train_dataset.metadata["prior_views"] = None  # inference: no images, priors not needed
+
+    # --- priors -------------------------------------------------------------------------------
+    def _prior_root(self) -> Path:
+        if self.config.priors_dir is not None:
+            return self.config.priors_dir
+        data = Path(self.config.dataparser.data)
+        return (data if data.is_dir() else data.parent) / "priors"
+
+    def _scene_priors(self, outputs: DataparserOutputs) -> Optional[PriorFiles]:
+        """Prior files checked against every image of the scene (train and eval splits together)."""
+        if not self.config.load_priors or self.test_mode == "inference":
+            return None
+        if not self._priors_checked:
+            splits = [outputs, self.dataparser.get_dataparser_outputs(split=self.test_split)]
+            paths = list(dict.fromkeys(p for o in splits for p in o.image_filenames))
+            sizes = [Image.open(p).size for p in paths]
+            self._priors = find_prior_files(self._prior_root(), paths, sizes)
+            self._priors_checked = True
+        return self._priors
+
+    def create_train_dataset(self) -> Sugar2DDataset:
+        return Sugar2DDataset(self.train_dataparser_outputs, scale_factor=self.config.camera_res_scale_factor,
+                              priors=self._scene_priors(self.train_dataparser_outputs))
+
+    def create_eval_dataset(self) -> Sugar2DDataset:
+        outputs = self.dataparser.get_dataparser_outputs(split=self.test_split)
+        return Sugar2DDataset(outputs, scale_factor=self.config.camera_res_scale_factor,
+                              priors=self._scene_priors(self.train_dataparser_outputs))
+
+    # --- caching ------------------------------------------------------------------------------
     def _load_images(
         self, split: Literal["train", "eval"], cache_images_device: Literal["cpu", "gpu"]
     ) -> List[Dict[str, torch.Tensor]]:
         if cache_images_device == "cpu" and not torch.cuda.is_available():
             cache_images_device = "gpu"  # "gpu" = the datamanager's device, here the CPU: no pin_memory()
-        return super()._load_images(split, cache_images_device)
+        dataset = self.train_dataset if split == "train" else self.eval_dataset
+        original = copy.deepcopy(dataset.cameras)
+        cached = super()._load_images(split, cache_images_device)
+        for idx, data in enumerate(cached):
+            if "prior_depth" in data:
+                undistort_priors(original[idx].reshape(()), data)
+                for key in ("prior_depth", "prior_normal"):
+                    data[key] = data[key].to(self.device)
+        return cached
+
+    def prior_views(self) -> List[PriorView]:
+        """The undistorted training views with their priors (for the prior-guided initialisation)."""
+        cameras = self.train_dataset.cameras
+        views = []
+        for idx, data in enumerate(self.cached_train):
+            c2w = np.eye(4)
+            c2w[:3] = cameras.camera_to_worlds[idx].cpu().numpy()
+            image = data["image"].cpu().numpy()
+            image = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
+            mask = data["mask"][..., 0].cpu().numpy().astype(bool) if "mask" in data else None
+            views.append(PriorView(
+                K=cameras[idx].get_intrinsics_matrices().cpu().numpy().astype(np.float64),
+                c2w=c2w @ FLIP_YZ, image=image[..., :3],
+                depth=data["prior_depth"][..., 0].cpu().numpy(), normal=data["prior_normal"].cpu().numpy(), mask=mask))
+        return views
+
+
+def undistort_priors(camera: Cameras, data: Dict[str, torch.Tensor]) -> None:
+    """Undistort `prior_depth`/`prior_normal` of `data` in place exactly as nerfstudio undistorted
+    its image (same function and camera); depth is kept only where no invalid pixel was blended in."""
+    if camera.distortion_params is None or torch.all(camera.distortion_params == 0):
+        return
+    dist = camera.distortion_params.numpy()
+    depth = data["prior_depth"].numpy()[..., 0]
+    valid = (depth > 0).astype(np.float32)
+    stacked = np.stack([depth, valid, np.zeros_like(depth)], axis=-1)
+    _, stacked, _ = _undistort_image(camera, dist.copy(), {}, stacked, camera.get_intrinsics_matrices().numpy())
+    _, normal, _ = _undistort_image(camera, dist.copy(), {}, data["prior_normal"].numpy(),
+                                    camera.get_intrinsics_matrices().numpy())
+    depth = np.where(stacked[..., 1] > 0.999, stacked[..., 0], 0.0).astype(np.float32)
+    norm = np.linalg.norm(normal, axis=-1, keepdims=True)
+    normal = np.where(norm > 0.5, normal / np.maximum(norm, 1e-12), 0.0).astype(np.float32)
+    if depth.shape != data["image"].shape[:2]:
+        raise ValueError(f"priors: undistorted prior is {depth.shape}, image is {tuple(data['image'].shape[:2])}")
+    data["prior_depth"] = torch.from_numpy(depth[..., None])
+    data["prior_normal"] = torch.from_numpy(np.ascontiguousarray(normal))

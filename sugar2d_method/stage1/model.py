@@ -1,17 +1,41 @@
-"""Stage-1 model of sugar2d: 2DGS surfels with Metric3D priors (paper §2.1).
+"""Stage-1 model of sugar2d: 2DGS surfels with monocular depth/normal priors (paper §2.1).
 
-The configuration carries the paper's knobs; the model itself arrives with the stage-1 issue and
-until then stops with a one-line "not implemented yet" message.
+Surfels (2 scales, SH colours) are rendered by `rasterizer_cuda.rasterize_surfels`; the loss is
+L = Lp + λc Lc + λn Ln + λd Ld (`losses.py`); 2DGS density control (`density.py`) and the DBSCAN
+prune (`pruning.py`) run as training callbacks; the prior-guided initialisation is `init.py`.
+All step numbers follow `schedule.py` (the paper's 30k, scaled to the run's length).
+
+Resume: nerfstudio 1.1.5 builds the optimizers before it loads a checkpoint. `load_state_dict`
+therefore resizes the existing parameters in place (`param.data = ...`) instead of replacing them,
+so the optimizers keep pointing at the live tensors and then load their own state on top.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Type
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional, Tuple, Type
 
+import numpy as np
+import torch
+from nerfstudio.cameras.cameras import Cameras
+from nerfstudio.engine.callbacks import TrainingCallback, TrainingCallbackAttributes, TrainingCallbackLocation
+from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
 from nerfstudio.models.base_model import Model, ModelConfig
+from nerfstudio.utils import colormaps
+from nerfstudio.utils.rich_utils import CONSOLE
+from torch import Tensor, nn
 
-from sugar2d_method.errors import NotImplementedYet
+from rasterizer_cuda import normal_from_depth, rasterize_surfels
+from sugar2d_method.frames import FLIP_YZ
+
+from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
+from .init import InitPoints, knn_scales, prior_init, quats_from_normals
+from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, ssim
+from .pruning import dbscan_keep_mask
+from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
+
+PARAM_NAMES = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
+SH_C0 = 0.28209479177387814
 
 
 @dataclass
@@ -21,21 +45,301 @@ class Sugar2DModelConfig(ModelConfig):
     _target: Type = field(default_factory=lambda: Sugar2DModel)
     lambda_dssim: float = 0.2  # Lp = (1 - λ) L1 + λ D-SSIM (2DGS/3DGS)
     lambda_depth_normal: float = 0.05  # λc, depth-normal consistency Lc (2DGS), from 7k of 30k
-    lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1)
+    lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
+    depth_ratio: float = 1.0  # 2DGS surface depth = (1-r) expected + r median (DTU/TnT use 1)
+    init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
+    init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
     init_max_points: int = 75000  # cap on the initial surfel count (paper §2.1)
-    dbscan_iteration: int = 7000  # DBSCAN pruning step at 30k total (supplementary §2)
+    init_opacity: float = 0.1  # 2DGS initial opacity
+    sh_degree: int = 3  # 2DGS SH degree, raised by one every 1k of 30k iterations
+    dbscan: bool = True  # supplementary §2: DBSCAN pruning of floaters
     dbscan_k: int = 4  # k-NN and DBSCAN min_samples (supplementary §2)
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
+    schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
+    density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
+    mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
+    background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
+    seed: int = 0  # initialisation sampling and split noise
+
+
+def _view_matrices(camera: Cameras) -> Tuple[Tensor, Tensor, Tensor, int, int]:
+    """(world-to-camera in OpenCV axes, camera-to-world rotation, K, width, height) of a 1-camera batch."""
+    if not isinstance(camera, Cameras):
+        raise ValueError("sugar2d renders whole cameras: get_outputs expects a Cameras object, not a RayBundle")
+    c2w = torch.eye(4, dtype=torch.float32, device=camera.device)
+    c2w[:3] = camera.camera_to_worlds.reshape(-1, 3, 4)[0]
+    c2w = c2w @ torch.as_tensor(FLIP_YZ, dtype=torch.float32, device=camera.device)
+    K = camera.get_intrinsics_matrices().reshape(-1, 3, 3)[0].to(torch.float32)
+    return torch.linalg.inv(c2w), c2w[:3, :3], K, int(camera.width.reshape(-1)[0]), int(camera.height.reshape(-1)[0])
+
+
+def _as_float_image(image: Tensor, background: Tensor) -> Tensor:
+    """Batch image [H,W,3|4] (uint8 or float) as float RGB, RGBA composited on the background."""
+    img = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
+    if img.shape[-1] == 4:
+        img = img[..., :3] * img[..., 3:] + background * (1 - img[..., 3:])
+    return img
+
+
+def _normal_image(normal: Tensor) -> Tensor:
+    """[-1,1] normals as a [0,1] image (unit length where non-zero)."""
+    n = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return torch.where(normal.norm(dim=-1, keepdim=True) > 0, n * 0.5 + 0.5, torch.zeros_like(n))
 
 
 class Sugar2DModel(Model):
-    """Placeholder that refuses to train until the stage-1 model is built."""
+    """2DGS surfels trained with the 2D-SuGaR priors."""
 
     config: Sugar2DModelConfig
 
+    def __init__(self, *args, seed_points: Optional[Tuple[Tensor, Tensor]] = None, **kwargs) -> None:
+        self.seed_points = seed_points
+        super().__init__(*args, **kwargs)
+
+    # --- construction -------------------------------------------------------------------------
     def populate_modules(self) -> None:
-        raise NotImplementedYet("sugar2d stage-1 model (surfel training with priors); the rasterizer exists in rasterizer_cuda")
+        init = self._initial_points()
+        n = len(init.means)
+        means = torch.as_tensor(init.means, dtype=torch.float32)
+        scales = torch.log(torch.as_tensor(knn_scales(init.means), dtype=torch.float32))[:, None].repeat(1, 2)
+        gen = torch.Generator().manual_seed(self.config.seed)
+        quats = torch.rand(n, 4, generator=gen)  # 2DGS: uniform random rotations for unoriented points
+        if init.normals is not None:
+            oriented = np.isfinite(init.normals).all(axis=1)
+            if oriented.any():
+                quats[torch.as_tensor(oriented)] = torch.as_tensor(quats_from_normals(init.normals[oriented]), dtype=torch.float32)
+        colors = torch.as_tensor(init.colors, dtype=torch.float32).clamp(0, 1)
+        dim_sh = (self.config.sh_degree + 1) ** 2
+        o = self.config.init_opacity
+        self.gauss_params = nn.ParameterDict({
+            "means": nn.Parameter(means),
+            "scales": nn.Parameter(scales),
+            "quats": nn.Parameter(quats),
+            "features_dc": nn.Parameter((colors - 0.5) / SH_C0),
+            "features_rest": nn.Parameter(torch.zeros(n, dim_sh - 1, 3)),
+            "opacities": nn.Parameter(torch.full((n, 1), float(np.log(o / (1 - o))))),
+        })
+        self.density_stats = DensityStats(n)
+        self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
+        self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
+        self.generator = torch.Generator().manual_seed(self.config.seed + 1)
+        self.step = 0
+        self.extent = 1.0
+        self.optimizers: Dict[str, torch.optim.Optimizer] = {}
+        self._last_render: Optional[tuple] = None
+        self._last_rotation: Optional[Tensor] = None
+        CONSOLE.log(f"sugar2d: {n} initial surfels ({len(self._sfm()[0])} SfM points)")
+
+    def _sfm(self) -> Tuple[np.ndarray, np.ndarray]:
+        if self.seed_points is None:
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        xyz, rgb = self.seed_points
+        rgb = rgb.float().cpu().numpy()
+        return xyz.float().cpu().numpy(), rgb / 255.0 if rgb.max() > 1.0 else rgb
+
+    def _initial_points(self) -> InitPoints:
+        metadata = self.kwargs.get("metadata", {}) or {}
+        needs_priors = self.config.init_depth_samples or self.config.lambda_normal_prior > 0
+        if needs_priors and "prior_views" not in metadata:
+            raise ValueError("pipeline.model: init_depth_samples / lambda_normal_prior need prior maps, but the "
+                             "datamanager serves none (pipeline.datamanager.load_priors is off)")
+        xyz, rgb = self._sfm()
+        provider = metadata.get("prior_views")
+        views = provider() if (self.config.init_depth_samples and provider is not None) else []
+        init = prior_init(views, xyz, rgb, self.config.init_pixels_per_image, self.config.init_max_points,
+                          use_depth=self.config.init_depth_samples, use_normals=self.config.init_normals,
+                          seed=self.config.seed)
+        if len(init.means) < 4 and "prior_views" in metadata and provider is None:
+            # inference mode (no images loaded): the checkpoint replaces these placeholders
+            return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
+        if len(init.means) < 4:
+            raise ValueError("initial points: fewer than 4 (the scene has no usable sparse point cloud "
+                             "(transforms.json ply_file_path) and no prior-depth samples)")
+        return init
+
+    def get_param_groups(self) -> Dict[str, List[nn.Parameter]]:
+        return {name: [self.gauss_params[name]] for name in PARAM_NAMES}
+
+    @property
+    def num_points(self) -> int:
+        return self.gauss_params["means"].shape[0]
+
+    # --- schedule and callbacks ---------------------------------------------------------------
+    @property
+    def schedule(self) -> RunSchedule:
+        total = int(self.schedule_total) or PAPER_ITERATIONS
+        return scaled_schedule(total, self.config.schedule)
+
+    def configure_schedule(self, total: int) -> None:
+        """Fix the run length the schedule scales to (kept across a resume: it is a saved buffer)."""
+        if int(self.schedule_total) == 0:
+            self.schedule_total.fill_(total)
+
+    def active_sh_degree(self) -> int:
+        return min(self.config.sh_degree, self.step // self.schedule.sh_interval)
+
+    def get_training_callbacks(self, training_callback_attributes: TrainingCallbackAttributes) -> List[TrainingCallback]:
+        attrs = training_callback_attributes
+        trainer = attrs.trainer
+        if trainer is not None:
+            self.configure_schedule(trainer._start_step + trainer.config.max_num_iterations)
+        cameras = attrs.pipeline.datamanager.train_dataset.cameras if attrs.pipeline is not None else None
+        if cameras is not None:
+            self.extent = scene_extent(cameras.camera_to_worlds[:, :3, 3])
+        if attrs.optimizers is not None:
+            rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS)
+        callbacks = [
+            TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], self.step_cb, args=[attrs.optimizers]),
+            TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.density_step),
+        ]
+        if self.config.dbscan:
+            callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.dbscan_prune,
+                                              iters=(self.schedule.dbscan_at,)))
+        return callbacks
+
+    def step_cb(self, optimizers, step: int) -> None:
+        self.step = step
+        self.optimizers = optimizers.optimizers if hasattr(optimizers, "optimizers") else optimizers
+
+    def update_to_step(self, step: int) -> None:
+        self.step = step
+
+    def density_step(self, step: int) -> None:
+        """2DGS density control after the optimizer step (statistics from this step's backward)."""
+        last, self._last_render = self._last_render, None
+        s = self.schedule
+        if last is None or step >= s.densify_until:
+            return
+        means2d, radii, width, height = last
+        with torch.no_grad():
+            if means2d.grad is not None and len(radii) == self.num_points:
+                self.density_stats.accumulate(means2d.grad, radii, width, height)
+            if step > s.densify_from and step % s.densify_interval == 0:
+                last_reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)  # before this step
+                paused = last_reset > 0 and step - last_reset < self.config.density.reset_prune_pause
+                counts = densify_and_prune(self.gauss_params, self.optimizers, self.density_stats, self.config.density,
+                                           self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
+                                           generator=self.generator)
+                CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}, "
+                            f"pruned {counts['pruned']} -> {self.num_points} surfels")
+            if step > 0 and step % s.opacity_reset_interval == 0:
+                reset_opacity(self.gauss_params, self.optimizers, self.config.density.reset_opacity)
+
+    def dbscan_prune(self, step: int) -> None:
+        """Supplementary §2: keep the largest DBSCAN cluster of surfel centres."""
+        with torch.no_grad():
+            keep, eps = dbscan_keep_mask(self.gauss_params["means"].detach().cpu().numpy(), self.config.dbscan_k,
+                                         self.config.dbscan_eps_percentile)
+            removed = int((~keep).sum())
+            keep_surfels(self.gauss_params, self.optimizers, torch.as_tensor(keep, device=self.device))
+            self.density_stats.reset(self.num_points)
+        CONSOLE.log(f"step {step}: DBSCAN pruning (eps {eps:.4g}, k {self.config.dbscan_k}) removed {removed} "
+                    f"surfels, {self.num_points} left")
+
+    # --- rendering ----------------------------------------------------------------------------
+    def get_outputs(self, camera: Cameras) -> Dict[str, Tensor]:
+        viewmat, rot_c2w, K, width, height = _view_matrices(camera)
+        p = self.gauss_params
+        sh = torch.cat([p["features_dc"][:, None], p["features_rest"]], dim=1)
+        out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
+                                sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
+                                background=self.background, near=self.config.near_plane, far=self.config.far_plane)
+        r = self.config.depth_ratio
+        surf_depth = (1 - r) * out.depth_expected + r * out.depth_median
+        depth_normal = normal_from_depth(surf_depth, viewmat, K) * out.alpha.detach()
+        self._last_rotation = rot_c2w.detach()
+        outputs = {
+            "rgb": out.rgb.clamp(0, 1) if not self.training else out.rgb,
+            "accumulation": out.alpha,
+            "depth": out.depth_median,
+            "expected_depth": out.depth_expected,
+            "normal": _normal_image(out.normal.detach()),
+            "depth_normal": _normal_image(depth_normal.detach()),
+            "distortion": out.distortion,
+        }
+        if self.training:
+            self._last_render = (out.means2d, out.radii, width, height)
+            outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w)
+        return outputs
+
+    @torch.no_grad()
+    def get_outputs_for_camera(self, camera: Cameras, obb_box=None) -> Dict[str, Tensor]:
+        return self.get_outputs(camera.to(self.device))
+
+    # --- losses and metrics -------------------------------------------------------------------
+    def _gt(self, batch: Dict) -> Tensor:
+        return _as_float_image(batch["image"].to(self.device), self.background)
+
+    def _mask(self, batch: Dict) -> Optional[Tensor]:
+        return batch["mask"].to(self.device).float() if "mask" in batch else None
+
+    def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
+        gt = self._gt(batch)
+        mse = ((outputs["rgb"].detach().clamp(0, 1) - gt) ** 2).mean()
+        return {"psnr": -10 * torch.log10(mse.clamp_min(1e-10)), "gaussian_count": torch.tensor(float(self.num_points))}
+
+    def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
+        gt, mask, s = self._gt(batch), self._mask(batch), self.schedule
+        losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim,
+                                                  mask if self.config.mask_rgb_loss else None)}
+        if self.config.lambda_normal_prior > 0:
+            prior = batch["prior_normal"].to(self.device)
+            valid = (prior.norm(dim=-1) > 0.5).float()
+            if mask is not None:
+                valid = valid * mask[..., 0]
+            losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)
+        if self.config.lambda_depth_normal > 0 and self.step >= s.depth_normal_from:
+            losses["depth_normal"] = self.config.lambda_depth_normal * depth_normal_loss(
+                outputs["normal_world"], outputs["depth_normal_world"])
+        if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
+            losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
+        return losses
+
+    def get_image_metrics_and_images(self, outputs: Dict, batch: Dict) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
+        gt = self._gt(batch)
+        rgb = outputs["rgb"].clamp(0, 1)
+        mse = ((rgb - gt) ** 2).mean()
+        metrics = {"psnr": float(-10 * torch.log10(mse.clamp_min(1e-10))), "ssim": float(ssim(rgb, gt))}
+        images = {
+            "img": torch.cat([gt, rgb], dim=1),
+            "normal": torch.cat([outputs["normal"], outputs["depth_normal"]], dim=1),
+            "depth": colormaps.apply_depth_colormap(outputs["depth"], accumulation=outputs["accumulation"]),
+            "distortion": colormaps.apply_colormap(outputs["distortion"] / outputs["distortion"].max().clamp_min(1e-8)),
+        }
+        if "prior_normal" in batch and self._last_rotation is not None:
+            prior_world = batch["prior_normal"].to(self.device) @ self._last_rotation.T
+            images["prior_normal"] = torch.cat([_normal_image(prior_world), outputs["normal"]], dim=1)
+        return metrics, images
+
+    # --- checkpoints --------------------------------------------------------------------------
+    def load_state_dict(self, state_dict, strict: bool = True, **kwargs):  # type: ignore[override]
+        """Resize the surfel tensors in place to the checkpoint's count, then load (see module doc)."""
+        for name, param in self.gauss_params.items():
+            key = f"gauss_params.{name}"
+            if key in state_dict:
+                param.data = torch.empty_like(state_dict[key], device=param.device)
+        if "gauss_params.means" in state_dict:
+            self.density_stats.reset(state_dict["gauss_params.means"].shape[0])
+        return super().load_state_dict(state_dict, strict=strict, **kwargs)
+
+
+def rescale_position_lr(optimizers, total: int) -> None:
+    """Stretch exponential-decay schedulers built for the paper's 30k over the run's `total` steps,
+    keeping the scheduler's position (so a resumed run continues on the same curve)."""
+    for name, cfg in optimizers.config.items():
+        sched_cfg = cfg.get("scheduler")
+        if not isinstance(sched_cfg, ExponentialDecaySchedulerConfig) or sched_cfg.max_steps == total:
+            continue
+        if name not in optimizers.schedulers:
+            continue
+        old = optimizers.schedulers[name]
+        new_cfg = replace(sched_cfg, max_steps=total)
+        new = new_cfg.setup().get_scheduler(optimizer=optimizers.optimizers[name], lr_init=cfg["optimizer"].lr)
+        new.last_epoch = old.last_epoch
+        for group, lam, base in zip(new.optimizer.param_groups, new.lr_lambdas, new.base_lrs):
+            group["lr"] = base * lam(max(new.last_epoch, 0))
+        optimizers.schedulers[name] = new

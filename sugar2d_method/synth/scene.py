@@ -9,6 +9,7 @@ Layout of OUT:
                            observation mask restricts its GT), in the same world frame
   gt/depth/frame_XXXXX.npy exact z-depth [H,W] float32 (0 = no surface)
   gt/normal/frame_XXXXX.npy exact world normals [H,W,3] float32, facing the camera
+  priors/{depth,normal}/     only with --priors gt|degraded: prior maps made from the GT (synth/priors.py)
 The ground-truth maps are for testing the prior pipeline; nothing uses them as priors by default.
 """
 
@@ -30,6 +31,7 @@ from sugar2d_method.frames import FLIP_YZ
 
 from .cameras import hemisphere_cameras
 from .meshes import load_gt_mesh
+from .priors import write_synth_priors
 from .render import SceneRenderer
 
 TEXTURES = ("astronaut", "coffee", "chelsea", "rocket")
@@ -55,6 +57,7 @@ class SynthConfig:
     sparse_points_per_view: int = 150  # SfM-like points sampled per view on the visible surface
     sparse_noise: float = 0.003  # Gaussian noise of the sparse points (object radii)
     sparse_outlier_fraction: float = 0.02  # uniform outliers in the scene box
+    priors: Literal["none", "gt", "degraded"] = "none"  # write priors/ from the GT maps (synth/priors.py)
 
 
 def photo(name: str) -> np.ndarray:
@@ -137,6 +140,8 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
                            "transform_matrix": (c2w @ FLIP_YZ).tolist()})
         xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
         _write_ply_points(tmp / "sparse_pc.ply", xyz, rgb)
+        if cfg.priors != "none":
+            write_synth_priors(tmp, views, c2ws, K, cfg.priors, cfg.seed)
         seen = np.unique(np.concatenate([v.seen_faces for v in views]))
         gt = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.faces[seen]))
         gt.remove_unreferenced_vertices()

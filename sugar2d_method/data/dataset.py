@@ -1,0 +1,38 @@
+"""Dataset serving each image with its prior depth and normal maps (see `priors.py` for the layout)."""
+
+from __future__ import annotations
+
+from typing import Dict, Optional
+
+import cv2
+import numpy as np
+import torch
+from nerfstudio.data.dataparsers.base_dataparser import DataparserOutputs
+from nerfstudio.data.datasets.base_dataset import InputDataset
+
+from .priors import PriorFiles, image_stems, load_prior
+
+
+class Sugar2DDataset(InputDataset):
+    """nerfstudio's InputDataset plus `prior_depth` [H,W,1] (in nerfstudio's scaled frame) and
+    `prior_normal` [H,W,3] (OpenCV camera frame), resized like the image (nearest neighbour)."""
+
+    def __init__(self, dataparser_outputs: DataparserOutputs, scale_factor: float = 1.0,
+                 priors: Optional[PriorFiles] = None) -> None:
+        super().__init__(dataparser_outputs, scale_factor)
+        self.priors = priors
+        self.stems = image_stems(dataparser_outputs.image_filenames)
+
+    def get_metadata(self, data: Dict) -> Dict:
+        if self.priors is None:
+            return {}
+        stem = self.stems[data["image_idx"]]
+        h, w = data["image"].shape[:2]
+        out = {}
+        for kind, files in (("depth", self.priors.depth), ("normal", self.priors.normal)):
+            arr = load_prior(files[stem], kind)
+            if arr.shape[:2] != (h, w):
+                arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST).reshape(h, w, -1)
+            out[f"prior_{kind}"] = torch.from_numpy(np.ascontiguousarray(arr))
+        out["prior_depth"] = out["prior_depth"] * float(self._dataparser_outputs.dataparser_scale)
+        return out

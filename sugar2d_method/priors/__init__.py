@@ -1,0 +1,1 @@
+"""Monocular depth/normal priors: per-image scale correction against SfM points."""

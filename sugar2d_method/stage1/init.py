@@ -1,0 +1,124 @@
+"""Prior-guided surfel initialisation (paper §2.1).
+
+SfM points plus `per_image` pixels per training image, drawn from a 2D Gaussian centred on the image:
+per axis σ = CENTRE_SIGMA × image size, truncated at the image border (draws outside are redrawn),
+which puts exactly 50% of the samples in the central box of half the width and half the height.
+Draws on pixels without a valid prior depth (or outside the object mask) are redrawn as well, up to
+`MAX_DRAW_ROUNDS` rounds. Samples are back-projected with the (scale-corrected) prior depth, get the
+image colour and, with `use_normals`, a rotation whose third axis is the prior normal (tangents
+arbitrary but orthonormal). The total is capped at min(max_points, per_image × N_images): all SfM
+points are kept (a random subset if they alone exceed the cap) and the depth samples fill the rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from sklearn.neighbors import NearestNeighbors
+
+from sugar2d_method.data.datamanager import PriorView
+
+CENTRE_SIGMA = 0.25602546608510435  # solves (erf(1/(4σ√2)) / erf(1/(2σ√2)))² = 1/2
+MAX_DRAW_ROUNDS = 20
+
+
+@dataclass
+class InitPoints:
+    """Initial surfels before activation."""
+
+    means: np.ndarray  # [N,3]
+    colors: np.ndarray  # [N,3] in [0,1]
+    normals: Optional[np.ndarray]  # [N,3] world normals, NaN rows = no orientation (random rotation)
+
+
+def sample_centre_pixels(width: int, height: int, n: int, valid: Optional[np.ndarray],
+                         rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Up to `n` pixel indices (rows, cols) from the truncated centred 2D Gaussian, on `valid` pixels."""
+    rows, cols = [], []
+    need = n
+    for _ in range(MAX_DRAW_ROUNDS):
+        if need <= 0:
+            break
+        draw = max(2 * need, 64)
+        x = rng.normal(width / 2.0, CENTRE_SIGMA * width, draw)
+        y = rng.normal(height / 2.0, CENTRE_SIGMA * height, draw)
+        inside = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+        c, r = x[inside].astype(np.int64), y[inside].astype(np.int64)
+        if valid is not None:
+            keep = valid[r, c]
+            r, c = r[keep], c[keep]
+        rows.append(r[:need])
+        cols.append(c[:need])
+        need -= len(rows[-1])
+    return np.concatenate(rows), np.concatenate(cols)
+
+
+def backproject(view: PriorView, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points and world normals of the given pixels of `view` (pixel centres at +0.5)."""
+    depth = view.depth[rows, cols]
+    pix = np.stack([cols + 0.5, rows + 0.5, np.ones_like(depth)], axis=-1)
+    cam = (pix @ np.linalg.inv(view.K).T) * depth[:, None]
+    world = cam @ view.c2w[:3, :3].T + view.c2w[:3, 3]
+    normals = view.normal[rows, cols].astype(np.float64) @ view.c2w[:3, :3].T
+    return world, normals
+
+
+def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
+               max_points: int, use_depth: bool, use_normals: bool, seed: int = 0) -> InitPoints:
+    """The paper's initial point set (SfM + depth-prior samples), see the module docstring."""
+    rng = np.random.default_rng(seed)
+    sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
+    sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
+    if not use_depth or not views:
+        return InitPoints(sfm_xyz, sfm_rgb, None)
+    cap = min(max_points, per_image * len(views))
+    xyz, rgb, nrm = [], [], []
+    for view in views:
+        h, w = view.depth.shape
+        valid = view.depth > 0
+        if view.mask is not None:
+            valid &= view.mask
+        r, c = sample_centre_pixels(w, h, per_image, valid, rng)
+        p, n = backproject(view, r, c)
+        xyz.append(p)
+        nrm.append(n)
+        rgb.append(view.image[r, c].astype(np.float64))
+    xyz, rgb, nrm = np.concatenate(xyz), np.concatenate(rgb), np.concatenate(nrm)
+    if len(sfm_xyz) >= cap:
+        keep = rng.choice(len(sfm_xyz), cap, replace=False)
+        return InitPoints(sfm_xyz[keep], sfm_rgb[keep], None)
+    room = cap - len(sfm_xyz)
+    if len(xyz) > room:
+        keep = rng.choice(len(xyz), room, replace=False)
+        xyz, rgb, nrm = xyz[keep], rgb[keep], nrm[keep]
+    norm = np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm = np.where(norm > 0.5, nrm / np.maximum(norm, 1e-12), np.nan)
+    normals = np.concatenate([np.full((len(sfm_xyz), 3), np.nan), nrm]) if use_normals else None
+    return InitPoints(np.concatenate([sfm_xyz, xyz]), np.concatenate([sfm_rgb, rgb]), normals)
+
+
+def quats_from_normals(normals: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w,x,y,z) of rotations whose third column is `normals` [N,3] (unit)."""
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t1 = np.cross(helper, n)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    return rotmat_to_quat(np.stack([t1, t2, n], axis=2))
+
+
+def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w,x,y,z), w >= 0, of rotation matrices [N,3,3]."""
+    q = Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]]  # scipy is scalar-last
+    return q * np.where(q[:, :1] < 0, -1.0, 1.0)
+
+
+def knn_scales(means: np.ndarray) -> np.ndarray:
+    """2DGS initial scale: sqrt of the mean squared distance to the 3 nearest neighbours (≥ 1e-7²)."""
+    k = min(4, len(means))
+    dist, _ = NearestNeighbors(n_neighbors=k).fit(means).kneighbors(means)
+    d2 = np.mean(dist[:, 1:] ** 2, axis=1) if k > 1 else np.ones(len(means))
+    return np.sqrt(np.maximum(d2, 1e-7))

@@ -1,0 +1,60 @@
+"""Iteration schedule of stage 1, defined on the paper's 30k iterations and scaled to the run.
+
+Every step number below is the paper's (2DGS `train.py` / 2D-SuGaR §2.1) for a 30 000-iteration run.
+A run of T iterations uses round(step · T / 30000) for each, so `--max-num-iterations 3000` keeps the
+paper's proportions (densify 50–1500 every 10, opacity reset every 300, SH +1 every 100, Ld from
+300, Lc from 700, DBSCAN at 700, position LR decayed over 3000). Intervals never drop below 1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PAPER_ITERATIONS = 30000  # paper: 30k iterations of stage 1
+
+
+@dataclass(frozen=True)
+class PaperSchedule:
+    """Stage-1 step numbers for a 30k run (2DGS defaults, 2D-SuGaR's DBSCAN step)."""
+
+    densify_from: int = 500  # 2DGS densify_from_iter
+    densify_until: int = 15000  # 2DGS densify_until_iter
+    densify_interval: int = 100  # 2DGS densification_interval
+    opacity_reset_interval: int = 3000  # 2DGS opacity_reset_interval
+    size_prune_from: int = 3000  # 2DGS: screen/world size pruning once iteration > 3000
+    sh_interval: int = 1000  # 2DGS: SH degree +1 every 1000 iterations
+    distortion_from: int = 3000  # 2DGS: λd active after 3000
+    depth_normal_from: int = 7000  # 2DGS: λc active after 7000
+    dbscan_at: int = 7000  # 2D-SuGaR supplementary §2: DBSCAN pruning at 7k
+
+
+@dataclass(frozen=True)
+class RunSchedule:
+    """The paper schedule scaled to a run of `total` iterations."""
+
+    total: int
+    densify_from: int
+    densify_until: int
+    densify_interval: int
+    opacity_reset_interval: int
+    size_prune_from: int
+    sh_interval: int
+    distortion_from: int
+    depth_normal_from: int
+    dbscan_at: int
+
+
+def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule()) -> RunSchedule:
+    """Scale every step of `paper` by total / 30000 (intervals at least 1)."""
+    if total <= 0:
+        raise ValueError(f"max_num_iterations: expected a positive iteration count, got {total}")
+    f = total / PAPER_ITERATIONS
+    at = lambda step: int(round(step * f))  # noqa: E731
+    every = lambda step: max(1, at(step))  # noqa: E731
+    return RunSchedule(
+        total=total, densify_from=at(paper.densify_from), densify_until=at(paper.densify_until),
+        densify_interval=every(paper.densify_interval), opacity_reset_interval=every(paper.opacity_reset_interval),
+        size_prune_from=at(paper.size_prune_from), sh_interval=every(paper.sh_interval),
+        distortion_from=at(paper.distortion_from), depth_normal_from=at(paper.depth_normal_from),
+        dbscan_at=at(paper.dbscan_at),
+    )
