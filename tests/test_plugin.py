@@ -2,16 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
-import numpy as np
-import pytest
-from PIL import Image
 
 BIN = Path(sys.executable).parent
 
@@ -55,36 +51,6 @@ def test_cpu_defaults():
         assert sugar2d.config.machine.device_type == "cpu"
     dm = sugar2d.config.pipeline.datamanager
     assert dm.cache_images == "gpu"  # "gpu" means the training device; "cpu" would pin_memory()
-
-
-def write_tiny_scene(root: Path, n: int = 4, w: int = 16, h: int = 12) -> None:
-    (root / "images").mkdir(parents=True)
-    frames = []
-    rng = np.random.default_rng(0)
-    for i in range(n):
-        Image.fromarray(rng.integers(0, 255, (h, w, 3), dtype=np.uint8)).save(root / "images" / f"{i:03d}.png")
-        c2w = np.eye(4)
-        c2w[0, 3] = 0.1 * i
-        frames.append({"file_path": f"images/{i:03d}.png", "transform_matrix": c2w.tolist()})
-    pts = rng.normal(size=(20, 3))
-    with open(root / "sparse_pc.ply", "w") as f:
-        f.write("ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\n"
-                "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
-        for p in pts:
-            f.write(f"{p[0]} {p[1]} {p[2]} 128 128 128\n")
-    meta = {"fl_x": 20.0, "fl_y": 20.0, "cx": w / 2, "cy": h / 2, "w": w, "h": h, "camera_model": "OPENCV",
-            "ply_file_path": "sparse_pc.ply", "frames": frames}
-    (root / "transforms.json").write_text(json.dumps(meta))
-
-
-@pytest.mark.slow
-def test_ns_train_sugar2d_on_cpu_stops_with_not_implemented(tmp_path):
-    write_tiny_scene(tmp_path / "scene")
-    out = run([str(BIN / "ns-train"), "sugar2d", "--data", str(tmp_path / "scene"), "--vis", "tensorboard",
-               "--output-dir", str(tmp_path / "out")], cwd=tmp_path)
-    assert out.returncode == 1
-    assert out.stderr.strip().splitlines()[-1].startswith("not implemented yet: sugar2d stage-1 model")
-    assert "Traceback" not in out.stderr
 
 
 def test_rasterizer_imports_and_renders_without_nerfstudio():

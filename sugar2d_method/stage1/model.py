@@ -63,7 +63,7 @@ class Sugar2DModelConfig(ModelConfig):
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
-    seed: int = 0  # initialisation sampling and split noise
+    seed: int = 0  # initialisation sampling; split noise is seeded by (seed, step), so resuming repeats it
 
 
 def _view_matrices(camera: Cameras) -> Tuple[Tensor, Tensor, Tensor, int, int]:
@@ -126,7 +126,6 @@ class Sugar2DModel(Model):
         self.density_stats = DensityStats(n)
         self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
-        self.generator = torch.Generator().manual_seed(self.config.seed + 1)
         self.step = 0
         self.extent = 1.0
         self.optimizers: Dict[str, torch.optim.Optimizer] = {}
@@ -223,7 +222,7 @@ class Sugar2DModel(Model):
                 paused = last_reset > 0 and step - last_reset < self.config.density.reset_prune_pause
                 counts = densify_and_prune(self.gauss_params, self.optimizers, self.density_stats, self.config.density,
                                            self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
-                                           generator=self.generator)
+                                           generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step))
                 CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}, "
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
             if step > 0 and step % s.opacity_reset_interval == 0:

@@ -1,0 +1,30 @@
+"""Per-image prior depth scale against SfM points, robust to points the view does not see."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sugar2d_method.priors.scale_align import fit_depth_scale
+
+
+def test_scale_recovered_despite_occluded_points():
+    rng = np.random.default_rng(0)
+    w, h = 64, 48
+    K = np.array([[40.0, 0, w / 2], [0, 40.0, h / 2], [0, 0, 1]])
+    true_depth = np.full((h, w), 2.0)
+    prior = true_depth / 1.7  # the network's depth is off by an unknown factor 1.7
+    u, v = rng.uniform(0, w, 400), rng.uniform(0, h, 400)
+    z = np.full(400, 2.0)
+    z[:240] = rng.uniform(2.3, 4.0, 240)  # 60 % behind the visible surface (seen by other views only)
+    z[240:] *= 1 + 0.005 * rng.standard_normal(160)
+    points = np.stack([(u - w / 2) / 40 * z, (v - h / 2) / 40 * z, z], axis=1)
+    scale, used = fit_depth_scale(prior, K, np.eye(4), points)
+    assert used == 400
+    assert scale == pytest.approx(1.7, rel=0.01)
+    assert np.median(z / prior[0, 0]) > 1.7 * 1.1  # a plain median would be far off
+
+
+def test_too_few_points():
+    with pytest.raises(ValueError, match="only 0 SfM points"):
+        fit_depth_scale(np.ones((4, 4)), np.eye(3), np.eye(4), np.array([[0.0, 0, -1]]))

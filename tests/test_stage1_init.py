@@ -1,0 +1,100 @@
+"""Prior-guided initialisation: sampling statistics, cap, back-projection and orientation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rasterizer_cuda.reference.common import quat_to_rotmat
+from sugar2d_method.data.datamanager import PriorView
+from sugar2d_method.stage1.init import backproject, knn_scales, prior_init, quats_from_normals, sample_centre_pixels
+from tests.helpers import look_at_c2w_gl
+
+FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def _view(w=80, h=60, depth=2.0, seed=0) -> PriorView:
+    rng = np.random.default_rng(seed)
+    K = np.array([[50.0, 0, w / 2], [0, 50.0, h / 2], [0, 0, 1]])
+    c2w = look_at_c2w_gl(rng.normal(size=3) * 0.3 + np.array([0, -3.0, 1.0])) @ FLIP
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0  # facing the camera
+    return PriorView(K=K, c2w=c2w, image=rng.uniform(size=(h, w, 3)).astype(np.float32),
+                     depth=np.full((h, w), depth, np.float32), normal=normal, mask=None)
+
+
+def test_centre_sampling_count_and_fraction():
+    rng = np.random.default_rng(0)
+    rows, cols = sample_centre_pixels(200, 100, 40000, None, rng)
+    assert len(rows) == 40000
+    assert rows.min() >= 0 and rows.max() < 100 and cols.min() >= 0 and cols.max() < 200
+    centre = (np.abs(cols + 0.5 - 100) < 50) & (np.abs(rows + 0.5 - 50) < 25)
+    assert centre.mean() == pytest.approx(0.5, abs=0.015)
+    assert abs(cols.mean() - 99.5) < 1.0 and abs(rows.mean() - 49.5) < 0.5
+
+
+def test_centre_sampling_respects_valid_pixels():
+    valid = np.zeros((60, 80), bool)
+    valid[:, 40:] = True
+    rows, cols = sample_centre_pixels(80, 60, 500, valid, np.random.default_rng(1))
+    assert len(rows) == 500 and (cols >= 40).all()
+    none = sample_centre_pixels(80, 60, 500, np.zeros((60, 80), bool), np.random.default_rng(1))
+    assert len(none[0]) == 0
+
+
+def test_backprojection_reprojects_to_the_pixel_at_the_prior_depth():
+    view = _view(depth=2.5)
+    rows, cols = np.array([0, 10, 59]), np.array([0, 33, 79])
+    world, normals = backproject(view, rows, cols)
+    cam = (world - view.c2w[:3, 3]) @ view.c2w[:3, :3]
+    np.testing.assert_allclose(cam[:, 2], 2.5)
+    pix = cam @ view.K.T
+    np.testing.assert_allclose(pix[:, 0] / pix[:, 2], cols + 0.5, atol=1e-9)
+    np.testing.assert_allclose(pix[:, 1] / pix[:, 2], rows + 0.5, atol=1e-9)
+    np.testing.assert_allclose(normals, np.repeat(-view.c2w[None, :3, 2], 3, axis=0), atol=1e-6)
+
+
+def test_cap_keeps_sfm_points_and_fills_with_depth_samples():
+    views = [_view(seed=i) for i in range(3)]
+    sfm = np.random.default_rng(0).normal(size=(500, 3))
+    init = prior_init(views, sfm, np.full((500, 3), 0.5), per_image=1000, max_points=2000, use_depth=True,
+                      use_normals=True)
+    assert len(init.means) == 2000  # min(2000, 1000 x 3)
+    np.testing.assert_array_equal(init.means[:500], sfm)
+    assert np.isnan(init.normals[:500]).all() and np.isfinite(init.normals[500:]).all()
+    init = prior_init(views, sfm, np.full((500, 3), 0.5), per_image=100, max_points=75000, use_depth=True,
+                      use_normals=False)
+    assert len(init.means) == 300  # min(75000, 100 x 3): SfM 500 alone exceed it
+    assert init.normals is None
+    init = prior_init(views, sfm, np.full((500, 3), 0.5), per_image=1000, max_points=75000, use_depth=False,
+                      use_normals=True)
+    assert len(init.means) == 500 and init.normals is None
+
+
+def test_samples_lie_on_the_prior_surface_with_the_image_colour():
+    view = _view(depth=2.0)
+    init = prior_init([view], np.zeros((0, 3)), np.zeros((0, 3)), per_image=200, max_points=75000,
+                      use_depth=True, use_normals=True)
+    cam = (init.means - view.c2w[:3, 3]) @ view.c2w[:3, :3]
+    np.testing.assert_allclose(cam[:, 2], 2.0, atol=1e-9)
+    pix = cam @ view.K.T
+    cols, rows = (pix[:, 0] / pix[:, 2] - 0.5).round().astype(int), (pix[:, 1] / pix[:, 2] - 0.5).round().astype(int)
+    np.testing.assert_allclose(init.colors, view.image[rows, cols], atol=1e-6)
+
+
+def test_orientation_from_normals():
+    normals = np.random.default_rng(2).normal(size=(200, 3))
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    normals[0] = [1.0, 0, 0]
+    normals[1] = [0, 0, -1.0]
+    R = quat_to_rotmat(torch.tensor(quats_from_normals(normals))).numpy()
+    np.testing.assert_allclose(R[:, :, 2], normals, atol=1e-6)
+    np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-6)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-6)
+
+
+def test_knn_scales_are_the_mean_neighbour_distance():
+    pts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [10, 10, 10]])
+    s = knn_scales(pts)
+    assert s[0] == pytest.approx(1.0)  # 3 neighbours at distance 1

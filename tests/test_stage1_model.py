@@ -1,0 +1,149 @@
+"""The stage-1 model trains, densifies, and resumes exactly like an uninterrupted run.
+
+The training loop below follows nerfstudio 1.1.5's Trainer: optimizers are built from the model's
+parameter groups *before* a checkpoint is loaded, then model, optimizers and schedulers load it.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+from nerfstudio.cameras.cameras import Cameras, CameraType
+from nerfstudio.data.scene_box import SceneBox
+from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCallbackLocation
+from nerfstudio.engine.optimizers import Optimizers
+
+from sugar2d_method.configs import sugar2d
+from sugar2d_method.stage1.model import Sugar2DModelConfig
+from tests.helpers import look_at_c2w_gl
+
+W, H = 24, 18
+TOTAL = 300  # schedule length: densify every step from 5, opacity reset at 30, SH +1 every 10
+
+
+def _cameras() -> Cameras:
+    c2ws = np.stack([look_at_c2w_gl(np.array([3 * np.cos(a), 3 * np.sin(a), 1.0]))[:3] for a in (0.0, 0.7, 1.4)])
+    return Cameras(camera_to_worlds=torch.tensor(c2ws, dtype=torch.float32), fx=20.0, fy=20.0, cx=W / 2, cy=H / 2,
+                   width=W, height=H, camera_type=CameraType.PERSPECTIVE)
+
+
+def _model(seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    xyz = torch.randn(150, 3, generator=g) * 0.5
+    rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
+    cfg = Sugar2DModelConfig(init_depth_samples=False, lambda_normal_prior=0.0, dbscan=True)
+    return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata={},
+                     seed_points=(xyz, rgb))
+
+
+def _targets(cameras: Cameras) -> list:
+    """Images of another random surfel set: something the model can fit."""
+    truth = _model(seed=1)
+    with torch.no_grad():
+        truth.gauss_params["opacities"].fill_(2.0)
+        truth.gauss_params["scales"].add_(1.0)
+    truth.eval()
+    return [{"image": (truth.get_outputs_for_camera(cameras[i : i + 1])["rgb"] * 255).round().to(torch.uint8)}
+            for i in range(len(cameras))]
+
+
+def _setup(model):
+    optimizers = Optimizers(copy.deepcopy(sugar2d.config.optimizers), model.get_param_groups())
+    return optimizers
+
+
+def _callbacks(model, optimizers):
+    model.configure_schedule(TOTAL)
+    return model.get_training_callbacks(TrainingCallbackAttributes(optimizers=optimizers, grad_scaler=None,
+                                                                   pipeline=None, trainer=None))
+
+
+def _train(model, optimizers, callbacks, start: int, stop: int, cameras, targets) -> list:
+    losses = []
+    for step in range(start, stop):
+        for cb in callbacks:
+            cb.run_callback_at_location(step, TrainingCallbackLocation.BEFORE_TRAIN_ITERATION)
+        optimizers.zero_grad_all()
+        i = step % len(cameras)
+        outputs = model.get_outputs(cameras[i : i + 1])
+        loss_dict = model.get_loss_dict(outputs, targets[i])
+        sum(loss_dict.values()).backward()
+        optimizers.optimizer_step_all()
+        optimizers.scheduler_step_all(step)
+        for cb in callbacks:
+            cb.run_callback_at_location(step, TrainingCallbackLocation.AFTER_TRAIN_ITERATION)
+        losses.append(float(loss_dict["photometric"]))
+    return losses
+
+
+def _checkpoint(model, optimizers, step: int, path) -> dict:
+    torch.save({"step": step, "model": model.state_dict(),
+                "optimizers": {k: v.state_dict() for k, v in optimizers.optimizers.items()},
+                "schedulers": {k: v.state_dict() for k, v in optimizers.schedulers.items()}}, path)
+    return torch.load(path, map_location="cpu")  # weights_only (torch >= 2.6) must accept it
+
+
+def test_training_reduces_the_loss_and_changes_the_surfel_count():
+    cameras, targets = _cameras(), _targets(_cameras())
+    model = _model()
+    optimizers = _setup(model)
+    losses = _train(model, optimizers, _callbacks(model, optimizers), 0, 40, cameras, targets)
+    assert np.mean(losses[24:30]) < 0.9 * np.mean(losses[:6])  # deterministic on CPU
+    assert np.mean(losses[31:37]) > np.mean(losses[24:30])  # the opacity reset at step 30 (of 300) shows
+    assert model.num_points != 150
+    for name, opt in optimizers.optimizers.items():
+        p = model.gauss_params[name]
+        assert opt.param_groups[0]["params"][0] is p
+        assert opt.state[p]["exp_avg"].shape == p.shape
+
+
+def test_resume_matches_an_uninterrupted_run(tmp_path):
+    cameras, targets = _cameras(), _targets(_cameras())
+    torch.manual_seed(0)
+    ref = _model()
+    ref_opt = _setup(ref)
+    ref_cbs = _callbacks(ref, ref_opt)
+    _train(ref, ref_opt, ref_cbs, 0, 20, cameras, targets)
+    ckpt = _checkpoint(ref, ref_opt, 19, tmp_path / "step-19.ckpt")
+    at_save = {k: v.detach().clone() for k, v in ref.gauss_params.items()}
+    _train(ref, ref_opt, ref_cbs, 20, 40, cameras, targets)
+
+    resumed = _model()  # fresh model: 150 surfels, the checkpoint has another count
+    opt = _setup(resumed)  # nerfstudio builds optimizers before loading
+    assert ckpt["model"]["gauss_params.means"].shape[0] != resumed.num_points
+    resumed.load_state_dict(ckpt["model"])
+    opt.load_optimizers(ckpt["optimizers"])
+    opt.load_schedulers(ckpt["schedulers"])
+    cbs = _callbacks(resumed, opt)
+    _train(resumed, opt, cbs, 20, 40, cameras, targets)
+
+    assert not torch.allclose(resumed.gauss_params["means"][: len(at_save["means"])].detach()[:10], at_save["means"][:10])
+    assert resumed.num_points == ref.num_points
+    for name in ref.gauss_params:
+        torch.testing.assert_close(resumed.gauss_params[name].detach(), ref.gauss_params[name].detach(),
+                                   rtol=1e-5, atol=1e-6)
+    assert opt.optimizers["means"].param_groups[0]["lr"] == pytest.approx(ref_opt.optimizers["means"].param_groups[0]["lr"])
+
+
+def test_outputs_for_the_viewer_and_eval():
+    model = _model()
+    model.eval()
+    out = model.get_outputs_for_camera(_cameras()[0:1])
+    for key in ("rgb", "accumulation", "depth", "expected_depth", "normal", "depth_normal", "distortion"):
+        assert out[key].shape[:2] == (H, W) and out[key].dim() == 3, key
+    assert 0 <= float(out["normal"].min()) and float(out["normal"].max()) <= 1
+    metrics, images = model.get_image_metrics_and_images(out, {"image": torch.zeros(H, W, 3, dtype=torch.uint8)})
+    assert set(metrics) == {"psnr", "ssim"}
+    assert {"img", "normal", "depth", "distortion"} <= set(images)
+
+
+def test_priors_required_unless_turned_off():
+    with pytest.raises(ValueError, match="need prior maps"):
+        Sugar2DModelConfig().setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
+                                   metadata={}, seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
+    with pytest.raises(ValueError, match="fewer than 4"):
+        Sugar2DModelConfig(init_depth_samples=False, lambda_normal_prior=0.0).setup(
+            scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})

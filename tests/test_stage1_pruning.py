@@ -1,0 +1,26 @@
+"""DBSCAN pruning keeps the dense object and drops planted floaters."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sugar2d_method.stage1.pruning import dbscan_keep_mask
+
+
+def test_dbscan_keeps_the_surface_and_drops_islands():
+    rng = np.random.default_rng(0)
+    blob = rng.normal(size=(3000, 3))
+    blob = blob / np.linalg.norm(blob, axis=1, keepdims=True) + rng.normal(scale=0.005, size=(3000, 3))  # a surface
+    island = rng.normal(scale=0.02, size=(40, 3)) + np.array([3.0, 0, 0])  # a small dense floater cluster
+    stray = rng.uniform(-4, 4, size=(30, 3))
+    stray = stray[np.linalg.norm(stray, axis=1) > 2.0]
+    points = np.concatenate([blob, island, stray])
+    keep, eps = dbscan_keep_mask(points, k=4, percentile=90.0)
+    assert eps > 0
+    assert keep[:3000].mean() > 0.97
+    assert not keep[3000:].any()
+
+
+def test_dbscan_on_tiny_sets_keeps_everything():
+    keep, _ = dbscan_keep_mask(np.zeros((3, 3)), k=4)
+    assert keep.all()
