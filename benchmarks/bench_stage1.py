@@ -18,6 +18,8 @@ import sys
 import time
 from pathlib import Path
 
+from sugar2d_method.cli.eval import views_errors
+
 CONFIGS = {
     "plain-2dgs": ["--pipeline.model.lambda-normal-prior", "0", "--pipeline.model.init-depth-samples", "False",
                    "--pipeline.model.dbscan", "False", "--pipeline.datamanager.load-priors", "False"],
@@ -36,21 +38,6 @@ def train(scene: Path, out: Path, name: str, iterations: int, res_scale: float) 
     return out / name / "sugar2d" / "run" / "config.yml", time.time() - t0
 
 
-def evaluate(config: Path, scene: Path) -> dict:
-    from nerfstudio.utils.eval_utils import eval_setup
-
-    from sugar2d_method.eval.render_metrics import geometry_errors
-
-    def full_res(cfg):
-        cfg.pipeline.datamanager.camera_res_scale_factor = 1.0
-        return cfg
-
-    _, pipeline, _, _ = eval_setup(config, test_mode="test", update_config_callback=full_res)
-    errors = geometry_errors(pipeline, scene).as_dict()
-    errors["surfels"] = pipeline.model.num_points
-    return errors
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_stage1"))
@@ -66,7 +53,7 @@ def main() -> None:
     results = {}
     for name in args.configs:
         config, seconds = train(scene, args.out, name, args.iterations, args.res_scale)
-        results[name] = {"train_seconds": round(seconds, 1), **evaluate(config, scene)}
+        results[name] = {"train_seconds": round(seconds, 1), **views_errors(config, scene)}
         print(name, json.dumps(results[name]), flush=True)
     meta = {"iterations": args.iterations, "res_scale": args.res_scale, "threads": os.environ.get("OMP_NUM_THREADS"),
             "python": sys.version.split()[0]}

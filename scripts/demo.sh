@@ -1,12 +1,24 @@
 #!/usr/bin/env bash
 # The main job on the bundled default scene (called by `./run.sh demo` inside the project venv).
+# Without a GPU the run is CPU-sized (ITERATIONS, default 2000, at half resolution, ~12 min on
+# 2 cores); with CUDA it is the paper's 30k iterations at full resolution.
 set -euo pipefail
 SCENE=${SCENE:-demo/bunny}
-if [ ! -f "$SCENE/transforms.json" ]; then
-    echo "[demo] rendering the bundled synthetic bunny scene into $SCENE"
-    sugar2d-synth "$SCENE"
+OUT=${OUT:-demo/outputs}
+if [ ! -d "$SCENE/priors" ]; then
+    echo "[demo] rendering the bundled synthetic bunny scene (with monocular-like priors) into $SCENE"
+    rm -rf "$SCENE"
+    sugar2d-synth "$SCENE" --priors degraded
 fi
 echo "[demo] oracle: exact GT depth fused with the method's TSDF settings (the best a fused mesh can do)"
 sugar2d-eval oracle "$SCENE" --json "$SCENE/oracle.json"
-echo "[demo] training sugar2d on $SCENE"
-ns-train sugar2d --data "$SCENE" --output-dir demo/outputs --vis tensorboard
+if python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
+    ARGS=(--max-num-iterations "${ITERATIONS:-30000}")
+else
+    ARGS=(--max-num-iterations "${ITERATIONS:-2000}" --pipeline.datamanager.camera-res-scale-factor 0.5)
+fi
+echo "[demo] training sugar2d stage 1 on $SCENE (${ARGS[*]})"
+ns-train sugar2d --data "$SCENE" --output-dir "$OUT" --vis tensorboard --timestamp demo "${ARGS[@]}"
+CONFIG="$OUT/$(basename "$SCENE")/sugar2d/demo/config.yml"
+echo "[demo] held-out views against the exact GT depth and normals"
+sugar2d-eval views --load-config "$CONFIG" --scene "$SCENE" --json "$OUT/views.json"

@@ -1,4 +1,4 @@
-"""`sugar2d-eval mesh|oracle|dtu`: mesh quality against ground truth."""
+"""`sugar2d-eval mesh|oracle|dtu|views`: mesh and rendered-geometry quality against ground truth."""
 
 from __future__ import annotations
 
@@ -52,6 +52,33 @@ class DTUCmd:
     json: Optional[Path] = None
 
 
+@dataclass
+class ViewsCmd:
+    """Median depth and normal errors of a trained run on a synthetic scene's held-out views."""
+
+    load_config: Path  # the run's config.yml
+    scene: Path  # the sugar2d-synth scene it was trained on (GT maps)
+    json: Optional[Path] = None
+
+
+def views_errors(load_config: Path, scene: Path) -> dict:
+    """Load a run at full resolution and measure its eval views against the GT maps."""
+    from nerfstudio.utils.eval_utils import eval_setup
+
+    from sugar2d_method.eval.render_metrics import geometry_errors
+
+    if not Path(load_config).is_file():
+        raise ValueError(f"--load-config: no such file {load_config}")
+
+    def full_resolution(config):
+        config.pipeline.datamanager.camera_res_scale_factor = 1.0
+        return config
+
+    _, pipeline, checkpoint, step = eval_setup(Path(load_config), test_mode="test", update_config_callback=full_resolution)
+    errors = geometry_errors(pipeline, scene).as_dict()
+    return {"checkpoint": str(checkpoint), "step": step, "surfels": pipeline.model.num_points, **errors}
+
+
 def read_mesh(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
     if not Path(path).is_file():
         raise ValueError(f"--{what}: no such file {path}")
@@ -88,7 +115,7 @@ def report(result: dict, text: str, json_path: Optional[Path]) -> None:
 def entrypoint() -> None:
     def main() -> None:
         cmd = tyro.cli(Union[Annotated[MeshCmd, tyro.conf.subcommand("mesh")], Annotated[OracleCmd, tyro.conf.subcommand("oracle")],
-                             Annotated[DTUCmd, tyro.conf.subcommand("dtu")]])
+                             Annotated[DTUCmd, tyro.conf.subcommand("dtu")], Annotated[ViewsCmd, tyro.conf.subcommand("views")]])
         if isinstance(cmd, MeshCmd):
             gt_v, gt_f = read_mesh(cmd.gt, "gt")
             pr_v, pr_f = read_mesh(cmd.pred, "pred")
@@ -98,6 +125,12 @@ def entrypoint() -> None:
             r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
             text = f"scan {cmd.scan}: accuracy {r.accuracy:.3f} mm, completeness {r.completeness:.3f} mm, Chamfer {r.chamfer:.3f} mm"
             report({"scan": cmd.scan, "mesh": str(cmd.mesh), **vars(r)}, text, cmd.json)
+        elif isinstance(cmd, ViewsCmd):
+            r = views_errors(cmd.load_config, cmd.scene)
+            text = (f"{r['views']} held-out views: median depth error {r['depth_abs']:.5f} ({100 * r['depth_rel']:.2f}%), "
+                    f"normal error {r['normal_deg']:.2f} deg (median {r['normal_median_deg']:.2f}), "
+                    f"coverage {100 * r['coverage']:.1f}%, {r['surfels']} surfels")
+            report(r, text, cmd.json)
         else:
             m, settings, mesh = oracle(cmd.scene, cmd.tsdf, cmd.samples)
             if cmd.save_mesh is not None:

@@ -58,6 +58,7 @@ class SynthConfig:
     sparse_noise: float = 0.003  # Gaussian noise of the sparse points (object radii)
     sparse_outlier_fraction: float = 0.02  # uniform outliers in the scene box
     priors: Literal["none", "gt", "degraded"] = "none"  # write priors/ from the GT maps (synth/priors.py)
+    sfm: Literal["synthetic", "pycolmap"] = "synthetic"  # sparse_pc.ply: noisy GT samples, or real pycolmap SfM
 
 
 def photo(name: str) -> np.ndarray:
@@ -96,6 +97,33 @@ def _sparse_points(views: list, c2ws: np.ndarray, K: np.ndarray, cfg: SynthConfi
     n_out = int(round(cfg.sparse_outlier_fraction * len(pts)))
     outliers = rng.uniform(-1.5, 1.5, size=(n_out, 3))
     return np.concatenate([pts, outliers]), np.concatenate([cols, rng.integers(0, 256, size=(n_out, 3), dtype=np.uint8)])
+
+
+def _pycolmap_points(image_dir: Path, c2ws: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Real SfM on the rendered images (pycolmap, CPU), mapped into the GT frame by the similarity
+    that best aligns the reconstructed camera centres with the true ones."""
+    from sugar2d_method.data.process_data import run_sfm, sparse_points
+    from sugar2d_method.eval.alignment import apply_sim3, umeyama
+
+    names = sorted(p.name for p in image_dir.iterdir())
+    with tempfile.TemporaryDirectory(prefix="sugar2d-sfm-") as work:
+        result = run_sfm(image_dir, names, Path(work), log=lambda _: None)
+        rec = result.reconstruction
+        if len(result.registered) < 3:
+            raise ValueError(f"--sfm pycolmap: only {len(result.registered)} views registered; try --background plane")
+        est, true = [], []
+        for image_id in rec.reg_image_ids():
+            image = rec.images[image_id]
+            est.append(image.projection_center())
+            true.append(c2ws[names.index(image.name), :3, 3])
+        s, R, t = umeyama(np.array(est), np.array(true))
+        residual = np.linalg.norm(apply_sim3(s, R, t, np.array(est)) - np.array(true), axis=1)
+        xyz, rgb = sparse_points(rec)
+        info = {"registered": len(result.registered), "views": len(names), "points": int(len(xyz)),
+                "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+                "camera_center_error_mean": float(residual.mean()), "camera_center_error_max": float(residual.max()),
+                "seconds": {k: round(v, 2) for k, v in result.seconds.items()}}
+    return apply_sim3(s, R, t, xyz), rgb, info
 
 
 def _write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
@@ -138,7 +166,11 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
             np.save(tmp / "gt" / "normal" / f"{name}.npy", view.normal)
             frames.append({"file_path": f"images/{name}.png", "mask_path": f"masks/{name}.png",
                            "transform_matrix": (c2w @ FLIP_YZ).tolist()})
-        xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
+        sfm_info = None
+        if cfg.sfm == "pycolmap":
+            xyz, rgb, sfm_info = _pycolmap_points(tmp / "images", c2ws)
+        else:
+            xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
         _write_ply_points(tmp / "sparse_pc.ply", xyz, rgb)
         if cfg.priors != "none":
             write_synth_priors(tmp, views, c2ws, K, cfg.priors, cfg.seed)
@@ -152,7 +184,7 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
             "w": cfg.width, "h": cfg.height, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
             "ply_file_path": "sparse_pc.ply", "frames": frames,
             "sugar2d_synth": {**{f.name: getattr(cfg, f.name) for f in fields(SynthConfig)}, "gt_mesh": "gt_mesh.ply", "gt_depth_dir": "gt/depth", "gt_normal_dir": "gt/normal",
-                              "mesh_source": Path(mesh.source).name},
+                              "mesh_source": Path(mesh.source).name, **({"sfm_result": sfm_info} if sfm_info else {})},
         }
         (tmp / "transforms.json").write_text(json.dumps(meta, indent=2))
         if out.exists():
