@@ -1,5 +1,6 @@
-"""Camera-axis conventions: nerfstudio's transforms.json stores OpenGL camera-to-world matrices
-(x right, y up, z back); everything in sugar2d computes in OpenCV axes (x right, y down, z forward)."""
+"""Frames. Camera axes: nerfstudio's transforms.json stores OpenGL camera-to-world matrices
+(x right, y up, z back); everything in sugar2d computes in OpenCV axes (x right, y down, z forward).
+World: models live in nerfstudio's normalised frame; exports go back to the data's frame here, once."""
 
 from __future__ import annotations
 
@@ -7,3 +8,17 @@ import numpy as np
 
 # c2w_gl = c2w_cv @ FLIP_YZ and c2w_cv = c2w_gl @ FLIP_YZ (the flip is its own inverse)
 FLIP_YZ = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def to_original_frame(points: np.ndarray, transform: np.ndarray, scale: float) -> np.ndarray:
+    """Points [N,3] from nerfstudio's normalised frame back to the data's original world frame.
+
+    nerfstudio's dataparsers map x_orig to x_ns = scale * (R x_orig + t) with `transform` = [R | t]
+    (3x4, `dataparser_transforms.json`); this is the inverse, x_orig = R^T (x_ns / scale - t)."""
+    R, t = np.asarray(transform)[:3, :3], np.asarray(transform)[:3, 3]
+    return (np.asarray(points) / scale - t) @ R
+
+
+def rotation_to_original_frame(transform: np.ndarray) -> np.ndarray:
+    """The rotation [3,3] that takes directions (normals) from the normalised to the original frame."""
+    return np.asarray(transform)[:3, :3].T

@@ -23,7 +23,7 @@ BIN = Path(sys.executable).parent
 @pytest.fixture(scope="module")
 def rendered(tmp_path_factory) -> Path:
     scene = tmp_path_factory.mktemp("synth") / "scene"
-    write_scene(scene, SynthConfig(views=10, width=320, height=240, background="plane", texture="coffee"))
+    write_scene(scene, SynthConfig(views=16, width=480, height=360, background="plane", texture="coffee"))
     return scene
 
 
@@ -48,9 +48,9 @@ def test_rendered_views_register_and_match_the_true_cameras(rendered, tmp_path):
     res = subprocess.run([str(BIN / "sugar2d-process-data"), "--images", str(rendered / "images"), "--output-dir",
                           str(out), "--masks", str(rendered / "masks")], capture_output=True, text=True, timeout=900)
     assert res.returncode == 0, res.stderr[-2000:]
-    assert "[3/3] incremental mapping" in res.stdout and "10/10 images registered" in res.stdout
+    assert "[3/3] incremental mapping" in res.stdout and "16/16 images registered" in res.stdout
     summary = json.loads((out / "sfm_summary.json").read_text())
-    assert summary["registered"] == 10 and summary["mean_reprojection_error_px"] < 1.0
+    assert summary["registered"] == 16 and summary["mean_reprojection_error_px"] < 1.0
     gt, est = _centres(json.loads((rendered / "transforms.json").read_text())), _centres(json.loads((out / "transforms.json").read_text()))
     names = sorted(gt)
     s, R, t = umeyama(np.array([est[n] for n in names]), np.array([gt[n] for n in names]))
@@ -77,9 +77,9 @@ def test_rendered_views_register_and_match_the_true_cameras(rendered, tmp_path):
 
 def test_synth_with_pycolmap_points_on_the_surface(tmp_path):
     scene = tmp_path / "scene"
-    write_scene(scene, SynthConfig(views=8, width=320, height=240, background="plane", texture="coffee", sfm="pycolmap"))
+    write_scene(scene, SynthConfig(views=12, width=480, height=360, background="plane", texture="coffee", sfm="pycolmap"))
     info = json.loads((scene / "transforms.json").read_text())["sugar2d_synth"]["sfm_result"]
-    assert info["registered"] == 8 and info["camera_center_error_max"] < 0.03  # cameras at distance 3
+    assert info["registered"] == 12 and info["camera_center_error_max"] < 0.03  # cameras at distance 3
     pts = np.asarray(o3d.io.read_point_cloud(str(scene / "sparse_pc.ply")).points)
     obj = pts[pts[:, 2] > -0.9]  # above the ground plane (at the object's lowest point)
     mesh = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply"))

@@ -19,9 +19,10 @@ def test_scale_recovered_despite_occluded_points():
     z[:240] = rng.uniform(2.3, 4.0, 240)  # 60 % behind the visible surface (seen by other views only)
     z[240:] *= 1 + 0.005 * rng.standard_normal(160)
     points = np.stack([(u - w / 2) / 40 * z, (v - h / 2) / 40 * z, z], axis=1)
-    scale, used = fit_depth_scale(prior, K, np.eye(4), points)
-    assert used == 400
-    assert scale == pytest.approx(1.7, rel=0.01)
+    fit = fit_depth_scale(prior, K, np.eye(4), points)
+    assert fit.points == 400 and 150 <= fit.inliers <= 170
+    assert fit.scale == pytest.approx(1.7, rel=0.01)
+    assert fit.residual < 0.01
     assert np.median(z / prior[0, 0]) > 1.7 * 1.1  # a plain median would be far off
 
 

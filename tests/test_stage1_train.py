@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -49,6 +50,24 @@ def test_train_eval_and_resume(tmp_path):
     for key in ("photometric", "normal_prior", "depth_normal", "distortion"):
         assert f"Train Loss Dict/{key}" in scalars
     assert {"Eval Images/normal", "Eval Images/prior_normal", "Eval Images/depth"} <= set(events.Tags()["images"])
+
+    # stage 1 wrote its mesh (original frame: near the GT object, which has radius 1 at the origin)
+    import open3d as o3d
+
+    mesh = o3d.io.read_triangle_mesh(str(run_dir / "stage1_mesh.ply"))
+    assert len(mesh.triangles) > 100
+    assert np.abs(np.asarray(mesh.vertices)).max() < 1.5
+    exported = run([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
+                    tmp_path / "export", "--format", "obj", "--extraction.depth", "expected"], tmp_path)
+    assert "original frame" in exported.stdout
+    assert len(o3d.io.read_triangle_mesh(str(tmp_path / "export" / "mesh.obj")).triangles) > 100
+    run([BIN / "sugar2d-export", "gaussians", "--load-config", run_dir / "config.yml", "--output-dir",
+         tmp_path / "export"], tmp_path)
+    header = (tmp_path / "export" / "surfels.ply").read_bytes()[:4000].decode("latin-1")
+    assert "property float scale_1" in header and "scale_2" not in header and "property float rot_3" in header
+    bad = subprocess.run([str(BIN / "sugar2d-export"), "mesh", "--load-config", str(tmp_path / "nope.yml"),
+                          "--output-dir", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1] == f"sugar2d-export: error: --load-config: no such file {tmp_path / 'nope.yml'}"
 
     run([BIN / "ns-eval", "--load-config", run_dir / "config.yml", "--output-path", tmp_path / "eval.json"], tmp_path)
     results = json.loads((tmp_path / "eval.json").read_text())["results"]

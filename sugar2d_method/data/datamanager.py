@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Literal, Optional, Type
@@ -54,6 +55,10 @@ class Sugar2DDataManagerConfig(FullImageDatamanagerConfig):
     _target: Type = field(default_factory=lambda: Sugar2DDataManager)
     load_priors: bool = True  # serve prior depth/normal maps (paper §2.1); off for plain 2DGS
     priors_dir: Optional[Path] = None  # folder with depth/ and normal/; default <data>/priors
+    prior_model: Optional[Path] = None  # Metric3D ONNX file: writes missing priors first (else $SUGAR2D_METRIC3D_ONNX)
+
+PLAIN_2DGS_FLAGS = ("--pipeline.datamanager.load-priors False --pipeline.model.lambda-normal-prior 0 "
+                    "--pipeline.model.init-depth-samples False")
 
 
 class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
@@ -85,9 +90,40 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
             splits = [outputs, self.dataparser.get_dataparser_outputs(split=self.test_split)]
             paths = list(dict.fromkeys(p for o in splits for p in o.image_filenames))
             sizes = [Image.open(p).size for p in paths]
-            self._priors = find_prior_files(self._prior_root(), paths, sizes)
+            try:
+                self._priors = find_prior_files(self._prior_root(), paths, sizes)
+            except ValueError as exc:
+                model = self.config.prior_model or os.environ.get("SUGAR2D_METRIC3D_ONNX")
+                if not model:
+                    raise ValueError(f"{exc}. Write priors with `sugar2d-priors --data SCENE --model metric3d.onnx` "
+                                     "(or pass --pipeline.datamanager.prior-model), or train plain 2DGS without "
+                                     f"priors: {PLAIN_2DGS_FLAGS}") from None
+                self._generate_priors(Path(model), splits)
+                self._priors = find_prior_files(self._prior_root(), paths, sizes)
             self._priors_checked = True
         return self._priors
+
+    def _generate_priors(self, model_path: Path, splits: List[DataparserOutputs]) -> None:
+        from nerfstudio.utils.rich_utils import CONSOLE
+        from rich.progress import track
+
+        from sugar2d_method.priors.generate import generate_priors
+        from sugar2d_method.priors.metric3d import Metric3D
+
+        if "points3D_xyz" not in splits[0].metadata:
+            raise ValueError("priors: the scale correction needs SfM points; the dataparser loaded none (load_3D_points)")
+        seen, paths, Ks, c2ws = set(), [], [], []
+        for o in splits:
+            for i, p in enumerate(o.image_filenames):
+                if p not in seen:
+                    seen.add(p)
+                    paths.append(p)
+                    Ks.append(o.cameras[i : i + 1].get_intrinsics_matrices()[0].numpy())
+                    c2ws.append(o.cameras.camera_to_worlds[i].numpy())
+        CONSOLE.log(f"writing Metric3D priors for {len(paths)} images into {self._prior_root()}")
+        generate_priors(self._prior_root(), Metric3D(model_path), paths, np.array(Ks), np.array(c2ws),
+                        splits[0].metadata["points3D_xyz"].numpy(), float(splits[0].dataparser_scale),
+                        progress=lambda it: track(it, description="Metric3D priors"))
 
     def create_train_dataset(self) -> Sugar2DDataset:
         return Sugar2DDataset(self.train_dataparser_outputs, scale_factor=self.config.camera_res_scale_factor,

@@ -10,6 +10,8 @@ that mode.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 MIN_POINTS = 10  # fewer usable SfM points than this in a view: the scale is not trusted
@@ -17,9 +19,17 @@ BANDWIDTH = 0.02  # kernel width in log-scale (2 %)
 INLIER_LOG = 0.05  # ratios within 5 % of the mode refine it
 
 
-def fit_depth_scale(depth: np.ndarray, K: np.ndarray, w2c: np.ndarray, points: np.ndarray) -> tuple[float, int]:
-    """Median of z_sfm / d_prior over SfM points [M,3] projecting onto valid prior pixels; returns
-    (scale, number of points used). Raises ValueError when fewer than MIN_POINTS are usable."""
+@dataclass
+class ScaleFit:
+    scale: float  # multiply the prior depth by this
+    points: int  # SfM points that project onto valid prior pixels
+    inliers: int  # of those, within INLIER_LOG of the mode
+    residual: float  # median |log(z_sfm / (scale d_prior))| of the inliers
+
+
+def fit_depth_scale(depth: np.ndarray, K: np.ndarray, w2c: np.ndarray, points: np.ndarray) -> ScaleFit:
+    """Scale of a prior depth map [H,W] against SfM points [M,3] (see the module docstring); raises
+    ValueError when fewer than MIN_POINTS points project onto valid prior pixels."""
     h, w = depth.shape
     cam = points @ w2c[:3, :3].T + w2c[:3, 3]
     z = cam[:, 2]
@@ -33,15 +43,19 @@ def fit_depth_scale(depth: np.ndarray, K: np.ndarray, w2c: np.ndarray, points: n
     ok = np.isfinite(d) & (d > 0)
     if ok.sum() < MIN_POINTS:
         raise ValueError(f"only {int(ok.sum())} SfM points project onto the prior depth (need {MIN_POINTS})")
-    return robust_scale(np.log(z[inside][ok] / d[ok])), int(ok.sum())
+    log_ratios = np.log(z[inside][ok] / d[ok])
+    log_scale = robust_log_scale(log_ratios)
+    near = np.abs(log_ratios - log_scale) < INLIER_LOG
+    residual = float(np.median(np.abs(log_ratios[near] - log_scale))) if near.any() else float("nan")
+    return ScaleFit(float(np.exp(log_scale)), int(ok.sum()), int(near.sum()), residual)
 
 
-def robust_scale(log_ratios: np.ndarray) -> float:
-    """exp of the refined mode of `log_ratios` (see the module docstring)."""
+def robust_log_scale(log_ratios: np.ndarray) -> float:
+    """The refined mode of `log_ratios` (see the module docstring)."""
     grid = np.linspace(log_ratios.min(), log_ratios.max(), 512)
     density = np.zeros_like(grid)
     for chunk in np.array_split(log_ratios, max(1, len(log_ratios) // 4096)):
         density += np.exp(-0.5 * ((grid[:, None] - chunk[None]) / BANDWIDTH) ** 2).sum(axis=1)
     mode = grid[np.argmax(density)]
     near = log_ratios[np.abs(log_ratios - mode) < INLIER_LOG]
-    return float(np.exp(np.median(near) if len(near) else mode))
+    return float(np.median(near) if len(near) else mode)

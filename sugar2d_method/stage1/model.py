@@ -27,6 +27,8 @@ from torch import Tensor, nn
 
 from rasterizer_cuda import normal_from_depth, rasterize_surfels
 from sugar2d_method.frames import FLIP_YZ
+from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
+from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
 from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
@@ -63,6 +65,8 @@ class Sugar2DModelConfig(ModelConfig):
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
+    mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
+    mesh: MeshExtractionConfig = field(default_factory=MeshExtractionConfig)  # TSDF mesh extraction settings
     seed: int = 0  # initialisation sampling; split noise is seeded by (seed, step), so resuming repeats it
 
 
@@ -198,6 +202,9 @@ class Sugar2DModel(Model):
         if self.config.dbscan:
             callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.dbscan_prune,
                                               iters=(self.schedule.dbscan_at,)))
+        if self.config.mesh_after_train and attrs.pipeline is not None and trainer is not None:
+            callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN], self.write_mesh,
+                                              args=[attrs.pipeline, trainer.base_dir]))
         return callbacks
 
     def step_cb(self, optimizers, step: int) -> None:
@@ -238,6 +245,20 @@ class Sugar2DModel(Model):
             self.density_stats.reset(self.num_points)
         CONSOLE.log(f"step {step}: DBSCAN pruning (eps {eps:.4g}, k {self.config.dbscan_k}) removed {removed} "
                     f"surfels, {self.num_points} left")
+
+    def write_mesh(self, pipeline, run_dir, step: int) -> None:
+        """Paper §2.2 at the end of stage 1: TSDF mesh of the training views -> RUN/stage1_mesh.ply."""
+        outputs = pipeline.datamanager.train_dataparser_outputs
+        try:
+            mesh, settings = mesh_from_pipeline(pipeline, self.config.mesh)
+        except ValueError as exc:
+            CONSOLE.print(f"[bold red]stage-1 mesh not written: {exc}; re-run it with sugar2d-export mesh")
+            return
+        mesh = mesh_to_original_frame(mesh, outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale))
+        path = run_dir / "stage1_mesh.ply"
+        write_mesh(mesh, path)
+        CONSOLE.log(f"step {step}: stage-1 mesh ({len(mesh.triangles)} triangles, voxel {settings.voxel_size:.4g} in "
+                    f"nerfstudio units) written to {path} in the data's original frame")
 
     # --- rendering ----------------------------------------------------------------------------
     def get_outputs(self, camera: Cameras) -> Dict[str, Tensor]:

@@ -48,7 +48,7 @@ def degrade_view(depth: np.ndarray, normal_cam: np.ndarray, K: np.ndarray, w2c: 
     d = _masked_blur(depth.astype(np.float64), valid, cfg.blur_px) * scale
     d *= 1 + cfg.depth_noise * rng.standard_normal(d.shape)
     d = np.where(valid, d, 0.0)
-    d *= fit_depth_scale(d, K, w2c, points)[0]
+    d *= fit_depth_scale(d, K, w2c, points).scale
     n = _masked_blur(normal_cam.astype(np.float64), valid, cfg.blur_px)
     n += cfg.normal_noise * rng.standard_normal(n.shape)
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)

@@ -54,7 +54,7 @@ class SceneRenderer:
         self.scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
         if plane_texture is not None:
             y = float(mesh.vertices[:, 1].min()) - 1e-3
-            s = 4.0
+            s = self.plane_half = 4.0
             pv = np.array([[-s, y, -s], [s, y, -s], [s, y, s], [-s, y, s]], dtype=np.float32)
             self.scene.add_triangles(o3d.core.Tensor(pv), o3d.core.Tensor(np.array([[0, 2, 1], [0, 3, 2]], dtype=np.uint32)))
 
@@ -84,7 +84,9 @@ class SceneRenderer:
             pl = found & (hit["geom"] == PLANE_ID)
             if pl.any():
                 world = hit["origin"] + points[pl]
-                out[pl] = bilinear(self.plane_texture, world[:, [0, 2]] / 2.0) * shade[pl, None]
+                # the photo covers the plane once: a repeating texture would give SfM false matches
+                uv = (world[:, [0, 2]] + self.plane_half) / (2 * self.plane_half)
+                out[pl] = bilinear(self.plane_texture, uv) * shade[pl, None]
         return out
 
     def _object_albedo(self, hit: dict, sel: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -1,0 +1,108 @@
+"""Mesh extraction from a trained splat model (paper §2.2): render depth and colour from the
+training cameras, mask, fuse into a TSDF (`tsdf.py`), marching cubes, clean-up (`cleanup.py`).
+
+Views are rendered and integrated one at a time (a generator feeds the fusion), so memory does not
+grow with the number of views (2DGS keeps every rendered map in RAM). Depth is zeroed where the
+rendered alpha is below `alpha_threshold` (GOF/RaDe-GS; 2DGS does not) and outside the scene's masks.
+Works for any nerfstudio model whose `get_outputs_for_camera` returns `rgb` and a z-depth: sugar2d
+returns `depth` (median) and `expected_depth`; other splat models (splatfacto) only `depth`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Iterator, Literal, Optional, Sequence
+
+import numpy as np
+import open3d as o3d
+import torch
+from nerfstudio.cameras.cameras import Cameras
+
+from sugar2d_method.frames import FLIP_YZ
+
+from .cleanup import keep_largest_components
+from .tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
+
+View = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # depth [H,W], rgb uint8 [H,W,3], K, w2c (OpenCV)
+
+
+@dataclass
+class MeshExtractionConfig:
+    """Paper §2.2 mesh extraction; TSDF defaults are 2DGS's bounded ones, derived from the cameras."""
+
+    depth: Literal["median", "expected"] = "median"  # 2DGS DTU/TnT render median depth (depth_ratio 1)
+    alpha_threshold: float = 0.5  # zero depth where rendered alpha < this (GOF/RaDe-GS); 0 = off (2DGS)
+    use_masks: bool = True  # zero depth outside the scene's masks when it has them (2DGS DTU)
+    tsdf: TSDFConfig = field(default_factory=TSDFConfig)  # voxel / sdf_trunc / depth_trunc (None = 2DGS default)
+    components: int = 1  # keep this many largest connected components (2DGS DTU: num_cluster 1)
+    min_triangles: int = 50  # and never components smaller than this (2DGS post_process_mesh)
+
+
+def camera_matrices(cameras: Cameras, idx: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel intrinsics [3,3] and OpenCV world-to-camera [4,4] of camera `idx`."""
+    c2w = np.eye(4)
+    c2w[:3] = cameras.camera_to_worlds[idx].detach().cpu().numpy()
+    K = cameras[idx : idx + 1].get_intrinsics_matrices()[0].detach().cpu().numpy().astype(np.float64)
+    return K, np.linalg.inv(c2w @ FLIP_YZ)
+
+
+def rendered_views(model, cameras: Cameras, cfg: MeshExtractionConfig,
+                   mask_of: Optional[Callable[[int], Optional[np.ndarray]]] = None,
+                   progress: Callable[[Sequence[int]], Sequence[int]] = lambda it: it) -> Iterator[View]:
+    """Render each camera (no grad) and yield its masked depth, colour and camera, one at a time."""
+    for idx in progress(range(len(cameras))):
+        with torch.no_grad():
+            out = model.get_outputs_for_camera(cameras[idx : idx + 1])
+        if "rgb" not in out or "depth" not in out:
+            raise ValueError(f"mesh extraction: the model's outputs have no rgb/depth (got {sorted(out)})")
+        key = "expected_depth" if cfg.depth == "expected" and "expected_depth" in out else "depth"
+        depth = out[key][..., 0].float().cpu().numpy().copy()
+        if cfg.alpha_threshold > 0 and "accumulation" in out:
+            depth[out["accumulation"][..., 0].cpu().numpy() < cfg.alpha_threshold] = 0.0
+        if cfg.use_masks and mask_of is not None:
+            mask = mask_of(idx)
+            if mask is not None:
+                depth[~mask] = 0.0
+        depth[~np.isfinite(depth)] = 0.0
+        rgb = (out["rgb"].clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
+        K, w2c = camera_matrices(cameras, idx)
+        yield depth, rgb, K, w2c
+
+
+def tsdf_settings(cameras: Cameras, cfg: MeshExtractionConfig) -> TSDFSettings:
+    c2ws = np.stack([np.linalg.inv(camera_matrices(cameras, i)[1]) for i in range(len(cameras))])
+    return resolve_settings(cfg.tsdf, c2ws)
+
+
+def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtractionConfig) -> o3d.geometry.TriangleMesh:
+    """TSDF-fuse streamed views, then keep the largest component(s)."""
+    mesh = keep_largest_components(fuse(views, settings), cfg.components, cfg.min_triangles)
+    if len(mesh.triangles) == 0:
+        raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
+    return mesh
+
+
+def pipeline_mask_getter(pipeline) -> Callable[[int], Optional[np.ndarray]]:
+    """Masks of the training views as the model saw them (undistorted), or None per view."""
+    cached = pipeline.datamanager.cached_train
+
+    def mask_of(idx: int) -> Optional[np.ndarray]:
+        m = cached[idx].get("mask")
+        return None if m is None else m[..., 0].cpu().numpy().astype(bool)
+
+    return mask_of
+
+
+def mesh_from_pipeline(pipeline, cfg: MeshExtractionConfig,
+                       progress: Callable[[Sequence[int]], Sequence[int]] = lambda it: it) -> tuple[o3d.geometry.TriangleMesh, TSDFSettings]:
+    """The stage-1 mesh of a nerfstudio pipeline, in its normalised frame."""
+    mask_of = pipeline_mask_getter(pipeline)  # caches (and undistorts) the training images first
+    cameras = pipeline.datamanager.train_dataset.cameras.to(pipeline.device)
+    settings = tsdf_settings(cameras, cfg)
+    was_training = pipeline.model.training
+    pipeline.model.eval()
+    try:
+        mesh = fuse_and_clean(rendered_views(pipeline.model, cameras, cfg, mask_of, progress), settings, cfg)
+    finally:
+        pipeline.model.train(was_training)
+    return mesh, settings
