@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job on the bundled default scene (called by `./run.sh demo` inside the project venv).
-# Without a GPU the run is CPU-sized (ITERATIONS, default 2000, at half resolution, ~12 min on
+# Without a GPU the run is CPU-sized (ITERATIONS, default 1500, at half resolution, ~12 min on
 # 2 cores); with CUDA it is the paper's 30k iterations at full resolution.
 set -euo pipefail
 SCENE=${SCENE:-demo/bunny}
@@ -15,10 +15,13 @@ sugar2d-eval oracle "$SCENE" --json "$SCENE/oracle.json"
 if python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     ARGS=(--max-num-iterations "${ITERATIONS:-30000}")
 else
-    ARGS=(--max-num-iterations "${ITERATIONS:-2000}" --pipeline.datamanager.camera-res-scale-factor 0.5)
+    ARGS=(--max-num-iterations "${ITERATIONS:-1500}" --pipeline.datamanager.camera-res-scale-factor 0.5
+          --stop-after-stage1 True)
 fi
 echo "[demo] training sugar2d stage 1 on $SCENE (${ARGS[*]})"
 ns-train sugar2d --data "$SCENE" --output-dir "$OUT" --vis tensorboard --timestamp demo "${ARGS[@]}"
 CONFIG="$OUT/$(basename "$SCENE")/sugar2d/demo/config.yml"
 echo "[demo] held-out views against the exact GT depth and normals"
 sugar2d-eval views --load-config "$CONFIG" --scene "$SCENE" --json "$OUT/views.json"
+echo "[demo] stage-1 mesh (written at the end of training) against the GT mesh"
+sugar2d-eval mesh --gt "$SCENE/gt_mesh.ply" --pred "$(dirname "$CONFIG")/stage1_mesh.ply" --json "$OUT/mesh.json"

@@ -13,37 +13,46 @@ from nerfstudio.plugins.types import MethodSpecification
 from sugar2d_method.checkpoints import allow_numpy_scalars
 from sugar2d_method.data.datamanager import Sugar2DDataManagerConfig
 from sugar2d_method.device import default_device_type
+from sugar2d_method.refine.model import PAPER_ITERATIONS as REFINE_ITERATIONS
+from sugar2d_method.refine.model import RefineModelConfig
 from sugar2d_method.stage1.model import Sugar2DModelConfig
+from sugar2d_method.trainer import Sugar2DTrainerConfig
 
 STAGE1_ITERATIONS = 30000  # paper: 30k iterations of stage 1
 allow_numpy_scalars()  # nerfstudio 1.1.5 checkpoints under torch >= 2.6 (see checkpoints.py)
 
 
-def _adam(lr: float, final: float | None = None) -> dict:
+def _adam(lr: float, final: float | None = None, steps: int = STAGE1_ITERATIONS) -> dict:
     """One Adam group (2DGS: eps 1e-15), optionally with 2DGS's exponential position decay."""
-    scheduler = ExponentialDecaySchedulerConfig(lr_final=final, max_steps=STAGE1_ITERATIONS) if final else None
+    scheduler = ExponentialDecaySchedulerConfig(lr_final=final, max_steps=steps) if final else None
     return {"optimizer": AdamOptimizerConfig(lr=lr, eps=1e-15), "scheduler": scheduler}
 
 
-sugar2d = MethodSpecification(
-    config=TrainerConfig(
-        method_name="sugar2d",
+def _trainer(cls: type, method: str, iterations: int, datamanager: Sugar2DDataManagerConfig, model, optimizers: dict):
+    """A sugar2d TrainerConfig: CPU default, eval images every 500 steps, no eval batches, viewer + tensorboard."""
+    return cls(
+        method_name=method,
         steps_per_eval_image=500,
         steps_per_eval_batch=0,
         steps_per_save=2000,
-        steps_per_eval_all_images=STAGE1_ITERATIONS,
-        max_num_iterations=STAGE1_ITERATIONS,
+        steps_per_eval_all_images=iterations,
+        max_num_iterations=iterations,
         mixed_precision=False,
         machine=MachineConfig(device_type=default_device_type()),
-        pipeline=VanillaPipelineConfig(
-            datamanager=Sugar2DDataManagerConfig(
-                dataparser=NerfstudioDataParserConfig(load_3D_points=True),
-                cache_images_type="uint8",
-            ),
-            model=Sugar2DModelConfig(),
-        ),
+        pipeline=VanillaPipelineConfig(datamanager=datamanager, model=model),
+        optimizers=optimizers,
+        viewer=ViewerConfig(num_rays_per_chunk=1 << 15, quit_on_train_completion=True),
+        vis="viewer+tensorboard",
+    )
+
+
+sugar2d = MethodSpecification(
+    config=_trainer(
+        Sugar2DTrainerConfig, "sugar2d", STAGE1_ITERATIONS,
+        Sugar2DDataManagerConfig(dataparser=NerfstudioDataParserConfig(load_3D_points=True), cache_images_type="uint8"),
+        Sugar2DModelConfig(),
         # 2DGS learning rates (arguments/__init__.py), one Adam per surfel tensor
-        optimizers={
+        {
             "means": _adam(1.6e-4, final=1.6e-6),
             "features_dc": _adam(2.5e-3),
             "features_rest": _adam(2.5e-3 / 20),
@@ -51,8 +60,26 @@ sugar2d = MethodSpecification(
             "scales": _adam(5e-3),
             "quats": _adam(1e-3),
         },
-        viewer=ViewerConfig(num_rays_per_chunk=1 << 15, quit_on_train_completion=True),
-        vis="viewer+tensorboard",
     ),
     description="2D-SuGaR: 2DGS surfels with Metric3D depth/normal priors, TSDF mesh, mesh-Gaussian refinement.",
+)
+
+sugar2d_refine = MethodSpecification(
+    config=_trainer(
+        TrainerConfig, "sugar2d-refine", REFINE_ITERATIONS,
+        Sugar2DDataManagerConfig(dataparser=NerfstudioDataParserConfig(load_3D_points=False), cache_images_type="uint8",
+                                 load_priors=False),
+        RefineModelConfig(),
+        # SuGaR refinement learning rates (refine.py); the vertex rate is scaled inside the model
+        {
+            "vertex_offsets": _adam(1.6e-4, final=1.6e-6, steps=REFINE_ITERATIONS),
+            "angles": _adam(1e-3),
+            "scales": _adam(5e-3),
+            "features_dc": _adam(2.5e-3),
+            "features_rest": _adam(2.5e-3 / 20),
+            "opacities": _adam(0.05),
+        },
+    ),
+    description="2D-SuGaR stage 2 alone: refine a stage-1 mesh with one thin Gaussian per triangle "
+                "(--pipeline.model.stage1-run RUN).",
 )

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -72,3 +74,11 @@ def write_pattern_scene(root, n: int = 4, w: int = 40, h: int = 30, k1: float = 
             "k1": k1, "k2": 0.0, "p1": 0.0, "p2": 0.0, "frames": frames}
     (root / "transforms.json").write_text(json.dumps(meta))
     return stems
+
+
+def run_ok(cmd: list, cwd: Path) -> subprocess.CompletedProcess:
+    """Run a console command on the CPU (no CUDA devices); fail the test with its output otherwise."""
+    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
+    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=900, env=env, cwd=cwd)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    return out

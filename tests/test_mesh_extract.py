@@ -140,3 +140,18 @@ def test_write_mesh_is_atomic_and_checked(tmp_path):
     with pytest.raises(ValueError, match="empty mesh"):
         write_mesh(o3d.geometry.TriangleMesh(), tmp_path / "e.ply")
     assert not (tmp_path / "e.ply").exists()
+
+
+def test_masks_follow_the_render_resolution():
+    from types import SimpleNamespace
+
+    from sugar2d_method.mesh.extract import pipeline_mask_getter
+
+    mask = torch.zeros(3, 4, 1, dtype=torch.bool)
+    mask[1:, 2:] = True
+    pipeline = SimpleNamespace(datamanager=SimpleNamespace(cached_train=[{"mask": mask}]))
+    cameras = Cameras(camera_to_worlds=torch.eye(4)[None, :3], fx=4.0, fy=4.0, cx=2.0, cy=1.5, width=4, height=3)
+    np.testing.assert_array_equal(pipeline_mask_getter(pipeline, cameras)(0), mask[..., 0].numpy())
+    cameras.rescale_output_resolution(2.0)
+    big = pipeline_mask_getter(pipeline, cameras)(0)
+    assert big.shape == (6, 8) and big[2:, 4:].all() and not big[:2].any() and not big[:, :4].any()

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -14,14 +13,9 @@ import torch
 
 from sugar2d_method.checkpoints import allow_numpy_scalars
 
+from tests.helpers import run_ok
+
 BIN = Path(sys.executable).parent
-
-
-def run(cmd: list, cwd: Path) -> subprocess.CompletedProcess:
-    env = {**os.environ, "CUDA_VISIBLE_DEVICES": ""}
-    out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=900, env=env, cwd=cwd)
-    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
-    return out
 
 
 def _means(ckpt: Path) -> torch.Tensor:
@@ -32,10 +26,10 @@ def _means(ckpt: Path) -> torch.Tensor:
 @pytest.mark.slow
 def test_train_eval_and_resume(tmp_path):
     scene = tmp_path / "scene"
-    run([BIN / "sugar2d-synth", scene, "--views", "12", "--width", "48", "--height", "36", "--priors", "degraded"], tmp_path)
+    run_ok([BIN / "sugar2d-synth", scene, "--views", "12", "--width", "48", "--height", "36", "--priors", "degraded"], tmp_path)
     common = [BIN / "ns-train", "sugar2d", "--data", scene, "--output-dir", tmp_path / "out", "--vis", "tensorboard",
               "--timestamp", "run", "--steps-per-eval-image", "20"]
-    out = run([*common, "--max-num-iterations", "40"], tmp_path)
+    out = run_ok([*common, "--max-num-iterations", "40"], tmp_path)
     log = out.stdout + out.stderr
     run_dir = tmp_path / "out" / "scene" / "sugar2d" / "run"
     assert "DBSCAN pruning" in log and "densify cloned" in log
@@ -57,11 +51,11 @@ def test_train_eval_and_resume(tmp_path):
     mesh = o3d.io.read_triangle_mesh(str(run_dir / "stage1_mesh.ply"))
     assert len(mesh.triangles) > 100
     assert np.abs(np.asarray(mesh.vertices)).max() < 1.5
-    exported = run([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
+    exported = run_ok([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
                     tmp_path / "export", "--format", "obj", "--extraction.depth", "expected"], tmp_path)
     assert "original frame" in exported.stdout
     assert len(o3d.io.read_triangle_mesh(str(tmp_path / "export" / "mesh.obj")).triangles) > 100
-    run([BIN / "sugar2d-export", "gaussians", "--load-config", run_dir / "config.yml", "--output-dir",
+    run_ok([BIN / "sugar2d-export", "gaussians", "--load-config", run_dir / "config.yml", "--output-dir",
          tmp_path / "export"], tmp_path)
     header = (tmp_path / "export" / "surfels.ply").read_bytes()[:4000].decode("latin-1")
     assert "property float scale_1" in header and "scale_2" not in header and "property float rot_3" in header
@@ -69,13 +63,13 @@ def test_train_eval_and_resume(tmp_path):
                           "--output-dir", str(tmp_path / "x")], capture_output=True, text=True)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1] == f"sugar2d-export: error: --load-config: no such file {tmp_path / 'nope.yml'}"
 
-    run([BIN / "ns-eval", "--load-config", run_dir / "config.yml", "--output-path", tmp_path / "eval.json"], tmp_path)
+    run_ok([BIN / "ns-eval", "--load-config", run_dir / "config.yml", "--output-path", tmp_path / "eval.json"], tmp_path)
     results = json.loads((tmp_path / "eval.json").read_text())["results"]
     assert results["psnr"] > 5 and "ssim" in results
 
     # resume from the checkpoint: the parameters must keep training (nerfstudio 1.1.5's stale-optimizer bug)
     a = _means(first)
-    run([*common, "--max-num-iterations", "10", "--load-dir", run_dir / "nerfstudio_models"], tmp_path)
+    run_ok([*common, "--max-num-iterations", "10", "--load-dir", run_dir / "nerfstudio_models"], tmp_path)
     second = run_dir / "nerfstudio_models" / "step-000000049.ckpt"
     assert second.is_file()
     b = _means(second)

@@ -8,7 +8,9 @@
   calls `pin_memory()`, which fails without a CUDA driver. On a CPU device this datamanager caches
   on the device itself (the "gpu" path, which just moves tensors to `self.device`).
 - `train_dataset.metadata["prior_views"]` is a callable returning the undistorted training views
-  (`PriorView`), which the model uses for its prior-guided initialisation.
+  (`PriorView`), which the model uses for its prior-guided initialisation; `dataparser_transform`,
+  `dataparser_scale` and `camera_centers` let models map files between frames (stage 2 reads the
+  stage-1 mesh, which is stored in the data's original frame).
 """
 
 from __future__ import annotations
@@ -70,6 +72,10 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         self._priors: Optional[PriorFiles] = None
         self._priors_checked = False
         super().__init__(config, *args, **kwargs)
+        meta = self.train_dataset.metadata
+        meta["dataparser_transform"] = self.train_dataparser_outputs.dataparser_transform.numpy()
+        meta["dataparser_scale"] = float(self.train_dataparser_outputs.dataparser_scale)
+        meta["camera_centers"] = self.train_dataset.cameras.camera_to_worlds[:, :3, 3].numpy()
         if self._priors is not None:
             self.train_dataset.metadata["prior_views"] = self.prior_views
         elif self.config.load_priors:

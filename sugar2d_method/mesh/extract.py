@@ -10,6 +10,7 @@ returns `depth` (median) and `expected_depth`; other splat models (splatfacto) o
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import Callable, Iterator, Literal, Optional, Sequence
 
@@ -34,6 +35,8 @@ class MeshExtractionConfig:
     alpha_threshold: float = 0.5  # zero depth where rendered alpha < this (GOF/RaDe-GS); 0 = off (2DGS)
     use_masks: bool = True  # zero depth outside the scene's masks when it has them (2DGS DTU)
     tsdf: TSDFConfig = field(default_factory=TSDFConfig)  # voxel / sdf_trunc / depth_trunc (None = 2DGS default)
+    resolution: Literal["images", "training"] = "images"  # render at the image files' size, or at the
+    # (possibly down-scaled, camera-res-scale-factor) training size; 2DGS renders its training resolution
     components: int = 1  # keep this many largest connected components (2DGS DTU: num_cluster 1)
     min_triangles: int = 50  # and never components smaller than this (2DGS post_process_mesh)
 
@@ -82,13 +85,19 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
     return mesh
 
 
-def pipeline_mask_getter(pipeline) -> Callable[[int], Optional[np.ndarray]]:
-    """Masks of the training views as the model saw them (undistorted), or None per view."""
+def pipeline_mask_getter(pipeline, cameras: Cameras) -> Callable[[int], Optional[np.ndarray]]:
+    """Masks of the training views as the model saw them (undistorted), nearest-resized to `cameras`."""
     cached = pipeline.datamanager.cached_train
 
     def mask_of(idx: int) -> Optional[np.ndarray]:
         m = cached[idx].get("mask")
-        return None if m is None else m[..., 0].cpu().numpy().astype(bool)
+        if m is None:
+            return None
+        size = (int(cameras.height[idx]), int(cameras.width[idx]))
+        m = m[..., 0].float()[None, None].cpu()
+        if tuple(m.shape[2:]) != size:
+            m = torch.nn.functional.interpolate(m, size=size, mode="nearest")
+        return m[0, 0].numpy() > 0.5
 
     return mask_of
 
@@ -96,8 +105,12 @@ def pipeline_mask_getter(pipeline) -> Callable[[int], Optional[np.ndarray]]:
 def mesh_from_pipeline(pipeline, cfg: MeshExtractionConfig,
                        progress: Callable[[Sequence[int]], Sequence[int]] = lambda it: it) -> tuple[o3d.geometry.TriangleMesh, TSDFSettings]:
     """The stage-1 mesh of a nerfstudio pipeline, in its normalised frame."""
-    mask_of = pipeline_mask_getter(pipeline)  # caches (and undistorts) the training images first
-    cameras = pipeline.datamanager.train_dataset.cameras.to(pipeline.device)
+    _ = pipeline.datamanager.cached_train  # caches and undistorts the images (rewrites the intrinsics)
+    cameras = copy.deepcopy(pipeline.datamanager.train_dataset.cameras)
+    if cfg.resolution == "images":
+        cameras.rescale_output_resolution(1.0 / pipeline.datamanager.config.camera_res_scale_factor)
+    mask_of = pipeline_mask_getter(pipeline, cameras)
+    cameras = cameras.to(pipeline.device)
     settings = tsdf_settings(cameras, cfg)
     was_training = pipeline.model.training
     pipeline.model.eval()

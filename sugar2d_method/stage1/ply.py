@@ -1,18 +1,20 @@
-"""The 2DGS `.ply` layout of surfels (2DGS `save_ply`): x, y, z, nx, ny, nz (zeros), f_dc_0..2,
-f_rest_* (channel-major, as 3DGS), opacity (logit), scale_0..1 (log), rot_0..3 (w, x, y, z)."""
+"""Gaussian `.ply` files in the 3DGS/2DGS layout (2DGS `save_ply`): x, y, z, nx, ny, nz (zeros),
+f_dc_0..2, f_rest_* (channel-major, as 3DGS), opacity (logit), scale_0..k-1 (log; k = 2 for
+surfels, 3 for 3D Gaussians), rot_0..3 (w, x, y, z)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 import torch
-from torch import nn
+from torch import Tensor
 
 
-def surfel_ply_array(params: nn.ParameterDict) -> np.ndarray:
-    """Structured float32 array with one row per surfel, 2DGS field names and order."""
+def gaussian_ply_array(params: Mapping[str, Tensor]) -> np.ndarray:
+    """Structured float32 array with one row per Gaussian, in the 3DGS field order."""
     with torch.no_grad():
         n = params["means"].shape[0]
         rest = params["features_rest"].transpose(1, 2).reshape(n, -1)
@@ -21,7 +23,7 @@ def surfel_ply_array(params: nn.ParameterDict) -> np.ndarray:
         cols += [(f"f_dc_{i}", params["features_dc"][:, i]) for i in range(3)]
         cols += [(f"f_rest_{i}", rest[:, i]) for i in range(rest.shape[1])]
         cols += [("opacity", params["opacities"][:, 0])]
-        cols += [(f"scale_{i}", params["scales"][:, i]) for i in range(2)]
+        cols += [(f"scale_{i}", params["scales"][:, i]) for i in range(params["scales"].shape[1])]
         cols += [(f"rot_{i}", params["quats"][:, i]) for i in range(4)]
         arr = np.empty(n, dtype=[(name, "<f4") for name, _ in cols])
         for name, col in cols:
@@ -29,9 +31,9 @@ def surfel_ply_array(params: nn.ParameterDict) -> np.ndarray:
     return arr
 
 
-def write_surfels_ply(params: nn.ParameterDict, path: Path) -> None:
-    """Binary little-endian PLY of the surfels, written to a temporary file and renamed."""
-    arr = surfel_ply_array(params)
+def write_gaussians_ply(params: Mapping[str, Tensor], path: Path) -> None:
+    """Binary little-endian PLY of the Gaussians, written to a temporary file and renamed."""
+    arr = gaussian_ply_array(params)
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(arr)}"]
     header += [f"property float {name}" for name in arr.dtype.names] + ["end_header"]
     path = Path(path)

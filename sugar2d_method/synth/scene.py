@@ -27,6 +27,8 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
+from sugar2d_method.data.process_data import run_sfm, sparse_points, write_points_ply
+from sugar2d_method.eval.alignment import apply_sim3, umeyama
 from sugar2d_method.frames import FLIP_YZ
 
 from .cameras import hemisphere_cameras
@@ -102,9 +104,6 @@ def _sparse_points(views: list, c2ws: np.ndarray, K: np.ndarray, cfg: SynthConfi
 def _pycolmap_points(image_dir: Path, c2ws: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
     """Real SfM on the rendered images (pycolmap, CPU), mapped into the GT frame by the similarity
     that best aligns the reconstructed camera centres with the true ones."""
-    from sugar2d_method.data.process_data import run_sfm, sparse_points
-    from sugar2d_method.eval.alignment import apply_sim3, umeyama
-
     names = sorted(p.name for p in image_dir.iterdir())
     with tempfile.TemporaryDirectory(prefix="sugar2d-sfm-") as work:
         result = run_sfm(image_dir, names, Path(work), log=lambda _: None)
@@ -124,13 +123,6 @@ def _pycolmap_points(image_dir: Path, c2ws: np.ndarray) -> tuple[np.ndarray, np.
                 "camera_center_error_mean": float(residual.mean()), "camera_center_error_max": float(residual.max()),
                 "seconds": {k: round(v, 2) for k, v in result.seconds.items()}}
     return apply_sim3(s, R, t, xyz), rgb, info
-
-
-def _write_ply_points(path: Path, xyz: np.ndarray, rgb: np.ndarray) -> None:
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
-    pc.colors = o3d.utility.Vector3dVector(rgb.astype(np.float64) / 255.0)
-    if not o3d.io.write_point_cloud(str(path), pc):
-        raise OSError(f"cannot write {path}")
 
 
 def write_scene(out: Path, cfg: SynthConfig) -> dict:
@@ -171,7 +163,7 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
             xyz, rgb, sfm_info = _pycolmap_points(tmp / "images", c2ws)
         else:
             xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
-        _write_ply_points(tmp / "sparse_pc.ply", xyz, rgb)
+        write_points_ply(tmp / "sparse_pc.ply", xyz, rgb)
         if cfg.priors != "none":
             write_synth_priors(tmp, views, c2ws, K, cfg.priors, cfg.seed)
         seen = np.unique(np.concatenate([v.seen_faces for v in views]))

@@ -1,0 +1,67 @@
+"""The two-stage run of `ns-train sugar2d`: stage 1, its mesh, then the refinement (stage 2).
+
+Stage 1 is nerfstudio's Trainer unchanged; its AFTER_TRAIN callback writes RUN/stage1_mesh.ply.
+Then, unless `stop_after_stage1`, a second, fresh Trainer runs the `sugar2d-refine` method
+(its own config.yml, checkpoints and tensorboard events) in RUN/stage2/sugar2d-refine/, reading the
+stage-1 mesh from RUN. Building stage 2 fresh (not resuming stage 1's optimizers) keeps clear of
+nerfstudio 1.1.5's stale-optimizer resume path. To resume an interrupted stage 2, run
+`ns-train sugar2d-refine --data SCENE --pipeline.model.stage1-run RUN --load-dir RUN/stage2/.../nerfstudio_models`.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from typing import Type
+
+from nerfstudio.engine.trainer import Trainer, TrainerConfig
+from nerfstudio.utils import writer
+from nerfstudio.utils.rich_utils import CONSOLE
+
+
+@dataclass
+class Sugar2DTrainerConfig(TrainerConfig):
+    """nerfstudio's trainer config plus the second stage."""
+
+    _target: Type = field(default_factory=lambda: Sugar2DTrainer)
+    stop_after_stage1: bool = False  # stop after the stage-1 mesh (no refinement)
+    refine_iterations: int = 8000  # paper §2.2: 8k refinement iterations
+
+
+class Sugar2DTrainer(Trainer):
+    """Runs stage 1, then a fresh stage-2 trainer in the same run folder."""
+
+    config: Sugar2DTrainerConfig
+
+    def train(self) -> None:
+        super().train()
+        if self.config.stop_after_stage1:
+            return
+        if not (self.base_dir / "stage1_mesh.ply").is_file():
+            CONSOLE.print("[bold red]stage 2 skipped: stage 1 wrote no mesh (see the message above)")
+            return
+        stage2 = refine_config_for(self.config)
+        stage2.save_config()
+        for buffer in (writer.EVENT_WRITERS, writer.EVENT_STORAGE):
+            buffer.clear()  # stage 1's writers would receive stage 2's scalars
+        trainer = stage2.setup(local_rank=self.local_rank, world_size=self.world_size)
+        trainer.setup()
+        trainer.train()
+
+
+def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
+    """The sugar2d-refine config for a finished stage-1 run: same data, device, logging and viewer."""
+    from sugar2d_method.configs import sugar2d_refine
+
+    cfg = copy.deepcopy(sugar2d_refine.config)
+    run = stage1.get_base_dir()
+    cfg.output_dir, cfg.experiment_name, cfg.timestamp = run, "stage2", ""
+    cfg.data = stage1.data
+    cfg.pipeline.datamanager.data = stage1.pipeline.datamanager.data
+    cfg.pipeline.datamanager.dataparser = copy.deepcopy(stage1.pipeline.datamanager.dataparser)
+    cfg.pipeline.datamanager.camera_res_scale_factor = stage1.pipeline.datamanager.camera_res_scale_factor
+    cfg.pipeline.datamanager.dataparser.load_3D_points = False
+    cfg.pipeline.model.stage1_run = run
+    cfg.machine, cfg.vis, cfg.viewer = stage1.machine, stage1.vis, stage1.viewer
+    cfg.max_num_iterations = stage1.refine_iterations
+    return cfg
