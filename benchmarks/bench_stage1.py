@@ -5,7 +5,7 @@ the paper adds (normal prior loss, prior-depth/normal initialisation, DBSCAN pru
 Priors are the scene's GT maps degraded like a monocular network (`sugar2d-synth --priors degraded`).
 Held-out views (nerfstudio's eval split) are rendered at full resolution and compared with the GT.
 
-  python benchmarks/bench_stage1.py --out outputs/bench_stage1 --iterations 1500 --res-scale 0.5
+  python benchmarks/bench_stage1.py --out outputs/bench_stage1 --iterations 1000 --res-scale 0.5
 
 train_seconds includes nerfstudio's start-up and the stage-1 mesh extraction at the end.
 """
@@ -61,7 +61,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_stage1"))
     ap.add_argument("--scene", type=Path, default=None, help="default: <out>/bunny, generated with degraded priors")
-    ap.add_argument("--iterations", type=int, default=1500)
+    ap.add_argument("--iterations", type=int, default=1000)
     ap.add_argument("--res-scale", type=float, default=0.5)
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
     args = ap.parse_args()

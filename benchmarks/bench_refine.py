@@ -1,0 +1,65 @@
+"""Stage 2 on a finished stage-1 run of the synthetic bunny: refined mesh vs the stage-1 mesh (CPU).
+
+Runs `ns-train sugar2d-refine --pipeline.model.stage1-run RUN` (decimated to `--faces` triangles,
+`--iterations` steps at `--res-scale`), then compares against the GT mesh: the stage-1 mesh as
+written, the decimated mesh stage 2 starts from (its step-0 state), and the refined mesh.
+
+  python benchmarks/bench_refine.py --stage1 outputs/bench_stage1/sugar2d-stage1/sugar2d/run \
+      --scene outputs/bench_stage1/bunny --faces 20000 --iterations 600 --res-scale 0.5
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+
+from sugar2d_method.eval.mesh_metrics import compare_meshes
+
+
+def figures(mesh: o3d.geometry.TriangleMesh, gt: o3d.geometry.TriangleMesh) -> dict:
+    m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
+                       np.asarray(mesh.triangles), samples=200000)
+    return {"triangles": len(mesh.triangles), "accuracy": m.accuracy, "completeness": m.completeness,
+            "chamfer": m.chamfer, "f1": m.fscore_1, "f0_5": m.fscore_0_5, "nc": m.normal_consistency}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--stage1", type=Path, required=True)
+    ap.add_argument("--scene", type=Path, required=True)
+    ap.add_argument("--out", type=Path, default=Path("outputs/bench_refine"))
+    ap.add_argument("--faces", type=int, default=20000)
+    ap.add_argument("--iterations", type=int, default=600)
+    ap.add_argument("--res-scale", type=float, default=0.5)
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    cmd = ["ns-train", "sugar2d-refine", "--data", str(args.scene), "--output-dir", str(args.out), "--timestamp", "run",
+           "--vis", "tensorboard", "--max-num-iterations", str(args.iterations), "--steps-per-eval-image",
+           str(10 * args.iterations), "--steps-per-save", str(args.iterations),
+           "--pipeline.datamanager.camera-res-scale-factor", str(args.res_scale),
+           "--pipeline.model.stage1-run", str(args.stage1), "--pipeline.model.target-faces", str(args.faces)]
+    t0 = time.time()
+    with open(args.out / "refine.log", "w") as log:
+        subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT)
+    seconds = time.time() - t0
+    gt = o3d.io.read_triangle_mesh(str(args.scene / "gt_mesh.ply"))
+    stage1 = o3d.io.read_triangle_mesh(str(args.stage1 / "stage1_mesh.ply"))
+    start = stage1.simplify_quadric_decimation(target_number_of_triangles=args.faces)  # what stage 2 starts from
+    start.remove_degenerate_triangles()
+    start.remove_unreferenced_vertices()
+    refined = o3d.io.read_triangle_mesh(str(args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"))
+    result = {"refine_seconds": round(seconds, 1), "faces": args.faces, "iterations": args.iterations,
+              "res_scale": args.res_scale, "stage1": figures(stage1, gt), "stage2_start": figures(start, gt),
+              "refined": figures(refined, gt)}
+    (args.out / "results.json").write_text(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
