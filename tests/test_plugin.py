@@ -37,7 +37,7 @@ def test_ns_train_lists_sugar2d():
 def test_ns_train_sugar2d_help_prints_config():
     out = run([str(BIN / "ns-train"), "sugar2d", "-h"])
     assert out.returncode == 0, out.stderr
-    for field in ("--pipeline.model.lambda-normal-prior", "--pipeline.model.dbscan-iteration", "--machine.device-type"):
+    for field in ("--pipeline.model.lambda-normal-prior", "--pipeline.model.schedule.dbscan-at", "--stop-after-stage1", "--machine.device-type"):
         assert field in out.stdout
     assert "cpu" in out.stdout  # device default on this GPU-less machine
 

@@ -28,7 +28,7 @@ def test_train_eval_and_resume(tmp_path):
     scene = tmp_path / "scene"
     run_ok([BIN / "sugar2d-synth", scene, "--views", "12", "--width", "48", "--height", "36", "--priors", "degraded"], tmp_path)
     common = [BIN / "ns-train", "sugar2d", "--data", scene, "--output-dir", tmp_path / "out", "--vis", "tensorboard",
-              "--timestamp", "run", "--steps-per-eval-image", "20"]
+              "--timestamp", "run", "--steps-per-eval-image", "20", "--stop-after-stage1", "True"]
     out = run_ok([*common, "--max-num-iterations", "40"], tmp_path)
     log = out.stdout + out.stderr
     run_dir = tmp_path / "out" / "scene" / "sugar2d" / "run"
