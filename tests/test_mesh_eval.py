@@ -14,7 +14,7 @@ import pytest
 from sugar2d_method.eval.mesh_metrics import compare_meshes
 from sugar2d_method.eval.oracle import oracle
 from sugar2d_method.mesh.cleanup import keep_largest_components
-from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
+from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFFusion, TSDFSettings, fuse, resolve_settings
 from sugar2d_method.synth.scene import SynthConfig, write_scene
 from tests.helpers import grid_plane
 
@@ -124,3 +124,14 @@ def test_cli_mesh_json_and_bad_input(tmp_path):
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith("sugar2d-eval: error: --pred:")
     missing = subprocess.run([exe, "oracle", str(tmp_path)], capture_output=True, text=True)
     assert missing.returncode == 2 and "transforms.json not found" in missing.stderr
+
+
+def test_tsdf_skips_a_view_whose_few_pixels_touch_no_block():
+    settings = TSDFSettings(voxel_size=0.01, sdf_trunc=0.05, depth_trunc=3.0, weight_threshold=0.5)
+    fusion = TSDFFusion(settings)
+    K = np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]])
+    sparse = np.zeros((48, 64), np.float32)
+    sparse[1, 1] = 2.0  # one valid pixel, off open3d's sampling grid
+    fusion.integrate(sparse, np.zeros((48, 64, 3), np.uint8), K, np.eye(4))
+    fusion.integrate(np.full((48, 64), 2.0, np.float32), np.zeros((48, 64, 3), np.uint8), K, np.eye(4))
+    assert fusion.views >= 1 and len(fusion.extract().triangles) > 0

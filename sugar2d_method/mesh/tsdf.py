@@ -79,8 +79,13 @@ class TSDFFusion:
         mult = self.s.sdf_trunc / self.s.voxel_size
         if not ((depth > 0) & (depth < self.s.depth_trunc)).any():
             return  # nothing in range (open3d aborts on a view that touches no block)
-        blocks = self.grid.compute_unique_block_coordinates(depth_img, intr, extr, depth_scale=1.0,
-                                                            depth_max=self.s.depth_trunc, trunc_voxel_multiplier=mult)
+        try:
+            blocks = self.grid.compute_unique_block_coordinates(depth_img, intr, extr, depth_scale=1.0,
+                                                                depth_max=self.s.depth_trunc, trunc_voxel_multiplier=mult)
+        except RuntimeError as exc:  # open3d samples the depth sparsely: a few valid pixels may touch no block
+            if "No block is touched" in str(exc):
+                return
+            raise
         self.grid.integrate(blocks, depth_img, color_img, intr, intr, extr, depth_scale=1.0,
                             depth_max=self.s.depth_trunc, trunc_voxel_multiplier=mult)
         self.views += 1
