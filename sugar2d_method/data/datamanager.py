@@ -71,6 +71,7 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
     def __init__(self, config: Sugar2DDataManagerConfig, *args, **kwargs) -> None:
         self._priors: Optional[PriorFiles] = None
         self._priors_checked = False
+        self._eval_outputs: Optional[DataparserOutputs] = None
         super().__init__(config, *args, **kwargs)
         meta = self.train_dataset.metadata
         meta["dataparser_transform"] = self.train_dataparser_outputs.dataparser_transform.numpy()
@@ -88,12 +89,18 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         data = Path(self.config.dataparser.data)
         return (data if data.is_dir() else data.parent) / "priors"
 
-    def _scene_priors(self, outputs: DataparserOutputs) -> Optional[PriorFiles]:
+    def _eval_dataparser_outputs(self) -> DataparserOutputs:
+        """The eval split's dataparser outputs, parsed once (the prior check and the eval dataset share them)."""
+        if self._eval_outputs is None:
+            self._eval_outputs = self.dataparser.get_dataparser_outputs(split=self.test_split)
+        return self._eval_outputs
+
+    def _scene_priors(self) -> Optional[PriorFiles]:
         """Prior files checked against every image of the scene (train and eval splits together)."""
         if not self.config.load_priors or self.test_mode == "inference":
             return None
         if not self._priors_checked:
-            splits = [outputs, self.dataparser.get_dataparser_outputs(split=self.test_split)]
+            splits = [self.train_dataparser_outputs, self._eval_dataparser_outputs()]
             paths = list(dict.fromkeys(p for o in splits for p in o.image_filenames))
             sizes = [Image.open(p).size for p in paths]
             try:
@@ -133,12 +140,11 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
 
     def create_train_dataset(self) -> Sugar2DDataset:
         return Sugar2DDataset(self.train_dataparser_outputs, scale_factor=self.config.camera_res_scale_factor,
-                              priors=self._scene_priors(self.train_dataparser_outputs))
+                              priors=self._scene_priors())
 
     def create_eval_dataset(self) -> Sugar2DDataset:
-        outputs = self.dataparser.get_dataparser_outputs(split=self.test_split)
-        return Sugar2DDataset(outputs, scale_factor=self.config.camera_res_scale_factor,
-                              priors=self._scene_priors(self.train_dataparser_outputs))
+        return Sugar2DDataset(self._eval_dataparser_outputs(), scale_factor=self.config.camera_res_scale_factor,
+                              priors=self._scene_priors())
 
     # --- caching ------------------------------------------------------------------------------
     def _load_images(

@@ -73,8 +73,9 @@ def rendered_views(model, cameras: Cameras, cfg: MeshExtractionConfig,
 
 
 def tsdf_settings(cameras: Cameras, cfg: MeshExtractionConfig) -> TSDFSettings:
-    c2ws = np.stack([np.linalg.inv(camera_matrices(cameras, i)[1]) for i in range(len(cameras))])
-    return resolve_settings(cfg.tsdf, c2ws)
+    c2ws = np.tile(np.eye(4), (len(cameras), 1, 1))
+    c2ws[:, :3] = cameras.camera_to_worlds.detach().cpu().numpy()
+    return resolve_settings(cfg.tsdf, c2ws @ FLIP_YZ)
 
 
 def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtractionConfig) -> o3d.geometry.TriangleMesh:

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 from rasterizer_cuda import normal_from_depth, rasterize_gaussians, rasterize_surfels
 from sugar2d_method.frames import to_original_frame
 from sugar2d_method.stage1.density import scene_extent
-from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, photometric_loss, ssim
+from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, photometric_loss, psnr, ssim
 from sugar2d_method.stage1.model import _as_float_image, _normal_image, _view_matrices, rescale_position_lr
 
 from sugar2d_method.stage1.ply import write_gaussians_ply
@@ -226,8 +226,7 @@ class RefineModel(Model):
     # --- losses -------------------------------------------------------------------------------
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
         gt = _as_float_image(batch["image"].to(self.device), self.background)
-        mse = ((outputs["rgb"].detach().clamp(0, 1) - gt) ** 2).mean()
-        return {"psnr": -10 * torch.log10(mse.clamp_min(1e-10)), "gaussian_count": torch.tensor(float(self.num_points))}
+        return {"psnr": psnr(outputs["rgb"].detach(), gt), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
         gt = _as_float_image(batch["image"].to(self.device), self.background)
@@ -245,8 +244,7 @@ class RefineModel(Model):
     def get_image_metrics_and_images(self, outputs: Dict, batch: Dict) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
         gt = _as_float_image(batch["image"].to(self.device), self.background)
         rgb = outputs["rgb"].clamp(0, 1)
-        mse = ((rgb - gt) ** 2).mean()
-        return ({"psnr": float(-10 * torch.log10(mse.clamp_min(1e-10))), "ssim": float(ssim(rgb, gt))},
+        return ({"psnr": float(psnr(rgb, gt)), "ssim": float(ssim(rgb, gt))},
                 {"img": torch.cat([gt, rgb], dim=1), "normal": outputs["normal"]})
 
     # --- outputs ------------------------------------------------------------------------------

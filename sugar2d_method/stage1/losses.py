@@ -57,3 +57,9 @@ def normal_prior_loss(rendered_normal: Tensor, prior_normal: Tensor, valid: Tens
 def distortion_loss(distortion: Tensor) -> Tensor:
     """Ld: the mean of the rendered 2DGS distortion map."""
     return distortion.mean()
+
+
+def psnr(pred: Tensor, gt: Tensor) -> Tensor:
+    """PSNR (dB) of images in [0,1]; the prediction is clamped to [0,1] first."""
+    mse = ((pred.clamp(0, 1) - gt) ** 2).mean()
+    return -10 * torch.log10(mse.clamp_min(1e-10))

@@ -32,7 +32,7 @@ from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
 from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
-from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, ssim
+from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
 from .pruning import dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
@@ -298,9 +298,7 @@ class Sugar2DModel(Model):
         return batch["mask"].to(self.device).float() if "mask" in batch else None
 
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
-        gt = self._gt(batch)
-        mse = ((outputs["rgb"].detach().clamp(0, 1) - gt) ** 2).mean()
-        return {"psnr": -10 * torch.log10(mse.clamp_min(1e-10)), "gaussian_count": torch.tensor(float(self.num_points))}
+        return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch)), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
         gt, mask, s = self._gt(batch), self._mask(batch), self.schedule
@@ -322,8 +320,7 @@ class Sugar2DModel(Model):
     def get_image_metrics_and_images(self, outputs: Dict, batch: Dict) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
         gt = self._gt(batch)
         rgb = outputs["rgb"].clamp(0, 1)
-        mse = ((rgb - gt) ** 2).mean()
-        metrics = {"psnr": float(-10 * torch.log10(mse.clamp_min(1e-10))), "ssim": float(ssim(rgb, gt))}
+        metrics = {"psnr": float(psnr(rgb, gt)), "ssim": float(ssim(rgb, gt))}
         images = {
             "img": torch.cat([gt, rgb], dim=1),
             "normal": torch.cat([outputs["normal"], outputs["depth_normal"]], dim=1),
