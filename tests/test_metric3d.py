@@ -157,3 +157,54 @@ def test_datamanager_writes_missing_priors_with_a_model_and_explains_without(tmp
     manifest = json.loads((scene / "priors" / "manifest.json").read_text())
     assert len(manifest["images"]) == 5 and manifest["normals"] == "from depth"
     assert dm.cached_train[0]["prior_depth"].shape == (48, 64, 1)
+
+
+class PatternModel:
+    """Duck-typed Metric3D whose depth/normal are per-pixel functions of the colour it is given:
+    the stored prior then tells which image the network saw, pixel by pixel."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.input_size, self.provider, self.has_normals, self.sizes = path, (8, 8), "test", True, []
+
+    def predict(self, rgb, K):
+        from sugar2d_method.priors.metric3d import Prediction
+        from tests.helpers import pattern_priors
+
+        self.sizes.append(rgb.shape[:2])
+        depth, normal = pattern_priors(rgb)
+        return Prediction(depth.astype(np.float32), normal.astype(np.float32))
+
+
+def test_priors_are_predicted_on_the_undistorted_training_images(tmp_path):
+    import open3d as o3d
+    from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
+
+    from sugar2d_method.data.datamanager import Sugar2DDataManagerConfig, undistorted_loader
+    from tests.helpers import pattern_priors, write_pattern_scene
+
+    write_pattern_scene(tmp_path, n=3, k1=-0.25, priors=False)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.random.default_rng(0).uniform(-0.4, 0.4, (300, 3))))
+    o3d.io.write_point_cloud(str(tmp_path / "sparse_pc.ply"), pcd)
+    meta = json.loads((tmp_path / "transforms.json").read_text())
+    meta["ply_file_path"] = "sparse_pc.ply"
+    (tmp_path / "transforms.json").write_text(json.dumps(meta))
+    parser = NerfstudioDataParserConfig(data=tmp_path, load_3D_points=True, eval_mode="all")
+    outputs = parser.setup().get_dataparser_outputs("train")
+    cams = outputs.cameras
+    model = PatternModel(tmp_path / "transforms.json")
+    manifest = generate_priors(tmp_path / "priors", model, outputs.image_filenames, cams.get_intrinsics_matrices().numpy(),
+                               cams.camera_to_worlds.numpy(), outputs.metadata["points3D_xyz"].numpy(),
+                               float(outputs.dataparser_scale),
+                               load=undistorted_loader(list(outputs.image_filenames), [cams[i : i + 1] for i in range(3)]))
+    assert all(e["frame"] == "undistorted" and not e["fallback"] for e in manifest["images"].values())
+
+    dm = Sugar2DDataManagerConfig(dataparser=parser, cache_images_type="uint8").setup(device="cpu")
+    for data in dm.cached_train:
+        h, w = data["image"].shape[:2]
+        assert (h, w) != (30, 40) and model.sizes[0] == (h, w)  # the network saw the cropped, undistorted image
+        assert data["prior_depth"].shape == (h, w, 1)
+        depth, normal = pattern_priors(data["image"].numpy()[..., :3])
+        ratio = data["prior_depth"][..., 0].numpy() / depth
+        # one scale factor for the whole map, and the normals match pixel for pixel: no second warp
+        assert ratio.std() / ratio.mean() < 1e-5
+        np.testing.assert_allclose(data["prior_normal"].numpy(), normal, atol=1e-6)

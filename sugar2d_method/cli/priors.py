@@ -28,6 +28,7 @@ def entrypoint() -> None:
         from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
         from rich.progress import track
 
+        from sugar2d_method.data.datamanager import undistorted_loader
         from sugar2d_method.priors.generate import generate_priors
         from sugar2d_method.priors.metric3d import Metric3D
 
@@ -43,7 +44,9 @@ def entrypoint() -> None:
         root = a.output or (a.data if a.data.is_dir() else a.data.parent) / "priors"
         manifest = generate_priors(root, model, outputs.image_filenames, cams.get_intrinsics_matrices().numpy(),
                                    cams.camera_to_worlds.numpy(), outputs.metadata["points3D_xyz"].numpy(),
-                                   float(outputs.dataparser_scale), progress=lambda it: track(it, description="Metric3D"))
+                                   float(outputs.dataparser_scale), progress=lambda it: track(it, description="Metric3D"),
+                                   load=undistorted_loader(list(outputs.image_filenames),
+                                                           [cams[i : i + 1] for i in range(len(cams))]))
         scales = [v["scale"] for v in manifest["images"].values()]
         fallback = [k for k, v in manifest["images"].items() if v["fallback"]]
         print(f"wrote {root}: {len(scales)} images, depth scale median {np.median(scales):.4g} "

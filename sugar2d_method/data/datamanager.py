@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Literal, Optional, Type
 
+import cv2
 import numpy as np
 import torch
 from nerfstudio.cameras.cameras import Cameras
@@ -125,18 +126,21 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
 
         if "points3D_xyz" not in splits[0].metadata:
             raise ValueError("priors: the scale correction needs SfM points; the dataparser loaded none (load_3D_points)")
-        seen, paths, Ks, c2ws = set(), [], [], []
+        seen, paths, index = set(), [], []
         for o in splits:
             for i, p in enumerate(o.image_filenames):
                 if p not in seen:
                     seen.add(p)
                     paths.append(p)
-                    Ks.append(o.cameras[i : i + 1].get_intrinsics_matrices()[0].numpy())
-                    c2ws.append(o.cameras.camera_to_worlds[i].numpy())
+                    index.append((o, i))
+        cameras = [o.cameras[i : i + 1] for o, i in index]
+        Ks = np.array([c.get_intrinsics_matrices()[0].numpy() for c in cameras])
+        c2ws = np.array([c.camera_to_worlds[0].numpy() for c in cameras])
         CONSOLE.log(f"writing Metric3D priors for {len(paths)} images into {self._prior_root()}")
-        generate_priors(self._prior_root(), Metric3D(model_path), paths, np.array(Ks), np.array(c2ws),
+        generate_priors(self._prior_root(), Metric3D(model_path), paths, Ks, c2ws,
                         splits[0].metadata["points3D_xyz"].numpy(), float(splits[0].dataparser_scale),
-                        progress=lambda it: track(it, description="Metric3D priors"))
+                        progress=lambda it: track(it, description="Metric3D priors"),
+                        load=undistorted_loader(paths, cameras))
 
     def create_train_dataset(self) -> Sugar2DDataset:
         return Sugar2DDataset(self.train_dataparser_outputs, scale_factor=self.config.camera_res_scale_factor,
@@ -157,7 +161,10 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         cached = super()._load_images(split, cache_images_device)
         for idx, data in enumerate(cached):
             if "prior_depth" in data:
-                undistort_priors(original[idx].reshape(()), data)
+                if dataset.priors is not None and dataset.stems[idx] in dataset.priors.undistorted:
+                    fit_undistorted_priors(dataset.stems[idx], data)
+                else:
+                    undistort_priors(original[idx].reshape(()), data)
                 for key in ("prior_depth", "prior_normal"):
                     data[key] = data[key].to(self.device)
         return cached
@@ -177,6 +184,39 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
                 c2w=c2w @ FLIP_YZ, image=image[..., :3],
                 depth=data["prior_depth"][..., 0].cpu().numpy(), normal=data["prior_normal"].cpu().numpy(), mask=mask))
         return views
+
+
+def undistorted_loader(image_paths: List[Path], cameras: List[Cameras]):
+    """`generate.TrainingImageLoader` of the images as nerfstudio trains on them: a camera with
+    lens distortion gives its image undistorted by nerfstudio's `_undistort_image` with the
+    rewritten intrinsics (frame "undistorted"); a pinhole camera gives the file (frame "file").
+    `cameras[i]` is image i's camera (a single `Cameras` element)."""
+
+    def load(i: int):
+        camera = cameras[i].reshape(())
+        rgb = np.asarray(Image.open(image_paths[i]).convert("RGB"))
+        K = camera.get_intrinsics_matrices().numpy()
+        if camera.distortion_params is None or torch.all(camera.distortion_params == 0):
+            return rgb, K, "file"
+        K, rgb, _ = _undistort_image(camera, camera.distortion_params.numpy().copy(), {}, rgb, K)
+        return np.ascontiguousarray(rgb), K, "undistorted"
+
+    return load
+
+
+def fit_undistorted_priors(stem: str, data: Dict[str, torch.Tensor]) -> None:
+    """Priors written in the undistorted frame: resize them (nearest) by the image's down-scaling;
+    their aspect ratio must be the undistorted image's."""
+    h, w = data["image"].shape[:2]
+    ph, pw = data["prior_depth"].shape[:2]
+    if (ph, pw) == (h, w):
+        return
+    if abs(ph * w - pw * h) > max(h, w):
+        raise ValueError(f"priors/{stem}.npy: {ph}x{pw} (undistorted frame), but the undistorted image is {h}x{w}")
+    for key in ("prior_depth", "prior_normal"):
+        arr = data[key].numpy()
+        arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST).reshape(h, w, -1)
+        data[key] = torch.from_numpy(np.ascontiguousarray(arr))
 
 
 def undistort_priors(camera: Cameras, data: Dict[str, torch.Tensor]) -> None:

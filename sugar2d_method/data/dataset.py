@@ -15,7 +15,9 @@ from .priors import PriorFiles, image_stems, load_prior
 
 class Sugar2DDataset(InputDataset):
     """nerfstudio's InputDataset plus `prior_depth` [H,W,1] (in nerfstudio's scaled frame) and
-    `prior_normal` [H,W,3] (OpenCV camera frame), resized like the image (nearest neighbour)."""
+    `prior_normal` [H,W,3] (OpenCV camera frame), resized like the image (nearest neighbour).
+    Maps already in the undistorted frame are served as stored; the datamanager fits them to the
+    undistorted image."""
 
     def __init__(self, dataparser_outputs: DataparserOutputs, scale_factor: float = 1.0,
                  priors: Optional[PriorFiles] = None) -> None:
@@ -31,7 +33,7 @@ class Sugar2DDataset(InputDataset):
         out = {}
         for kind, files in (("depth", self.priors.depth), ("normal", self.priors.normal)):
             arr = load_prior(files[stem], kind)
-            if arr.shape[:2] != (h, w):
+            if arr.shape[:2] != (h, w) and stem not in self.priors.undistorted:
                 arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST).reshape(h, w, -1)
             out[f"prior_{kind}"] = torch.from_numpy(np.ascontiguousarray(arr))
         out["prior_depth"] = out["prior_depth"] * float(self._dataparser_outputs.dataparser_scale)

@@ -6,7 +6,10 @@ Layout (any prior source may write it; `sugar2d-synth --priors` and the Metric3D
                                          scale-corrected; 0 or non-finite = no prior there
   <data>/priors/normal/<image stem>.npy  float32 [H,W,3] unit normal in the OpenCV camera frame
                                          (x right, y down, z forward), facing the camera; 0 = none
-[H,W] is the size of the image file on disk (before nerfstudio's undistortion or down-scaling).
+[H,W] is the size of the image file on disk (before nerfstudio's undistortion or down-scaling),
+except for images that `priors/manifest.json` lists with `"frame": "undistorted"` (what
+`sugar2d-priors` writes for a camera with lens distortion: the network saw the undistorted image,
+so its maps are already in nerfstudio's undistorted pixel grid and are not undistorted again).
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Dict, List, Sequence
+
+import json
 
 import numpy as np
 
@@ -29,6 +34,19 @@ class PriorFiles:
     root: Path
     depth: Dict[str, Path]
     normal: Dict[str, Path]
+    undistorted: frozenset = frozenset()  # stems whose maps are in the undistorted training frame
+
+
+def undistorted_stems(root: Path) -> frozenset:
+    """Stems that `root/manifest.json` marks as written in nerfstudio's undistorted image frame."""
+    path = root / "manifest.json"
+    if not path.is_file():
+        return frozenset()
+    try:
+        images = json.loads(path.read_text()).get("images", {})
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"{path}: not a prior manifest ({exc})") from None
+    return frozenset(s for s, e in images.items() if isinstance(e, dict) and e.get("frame") == "undistorted")
 
 
 def image_stems(image_paths: Sequence[Path]) -> List[str]:
@@ -47,8 +65,10 @@ def _names(items: Sequence[str], limit: int = 10) -> str:
 
 def find_prior_files(root: Path, image_paths: Sequence[Path], image_sizes: Sequence[tuple]) -> PriorFiles:
     """Check that `root` holds exactly one depth and one normal prior per image, each of the
-    image's size (W, H); raise one ValueError naming every offending file otherwise."""
+    image's size (W, H) (any size for maps in the undistorted frame: their size is checked against
+    the undistorted image when it is loaded); raise one ValueError naming every offending file otherwise."""
     stems = image_stems(image_paths)
+    undistorted = undistorted_stems(root)
     found: Dict[str, Dict[str, Path]] = {}
     for kind in PRIOR_KINDS:
         folder = root / kind
@@ -71,12 +91,17 @@ def find_prior_files(root: Path, image_paths: Sequence[Path], image_sizes: Seque
                 bad.append(f"{path.name} (unreadable: {exc})")
                 continue
             want = (h, w) if PRIOR_CHANNELS[kind] is None else (h, w, PRIOR_CHANNELS[kind])
-            if arr.shape != want or arr.dtype.kind != "f":
-                bad.append(f"{path.name} (shape {list(arr.shape)} {arr.dtype}, expected float {list(want)})")
+            if stem in undistorted:
+                ok = arr.ndim == len(want) and arr.shape[2:] == want[2:]
+            else:
+                ok = arr.shape == want
+            if not ok or arr.dtype.kind != "f":
+                shown = ["H", "W", *want[2:]] if stem in undistorted else list(want)
+                bad.append(f"{path.name} (shape {list(arr.shape)} {arr.dtype}, expected float {shown})")
         if bad:
             raise ValueError(f"{folder}: {len(bad)} prior file(s) do not match their image: {_names(bad, 5)}")
         found[kind] = {s: files[s] for s in stems}
-    return PriorFiles(root=root, depth=found["depth"], normal=found["normal"])
+    return PriorFiles(root=root, depth=found["depth"], normal=found["normal"], undistorted=undistorted & set(stems))
 
 
 def load_prior(path: Path, kind: str) -> np.ndarray:
