@@ -35,6 +35,14 @@ export PATH="$VENV/bin:$PATH"
 case "${1:-}" in
     test)
         shift
+        # compile rasterizer_cuda's extensions first: a kernel that does not build fails the run
+        # (the CUDA one needs nvcc, not a GPU; without nvcc only the host build is checked)
+        if command -v nvcc >/dev/null 2>&1 || [ -n "${CUDA_HOME:-}" ]; then
+            python -m rasterizer_cuda.build
+        else
+            echo "[test] nvcc not found: building only the host extension of rasterizer_cuda" >&2
+            python -m rasterizer_cuda.build --host
+        fi
         set +e
         python -m pytest -q "$@"
         rc=$?

@@ -14,8 +14,10 @@ import torch
 from torch import Tensor
 
 from .reference import rasterize as reference
+from .reference.rasterize import TileFn
 
-BACKENDS = ("auto", "torch", "cuda")
+BACKENDS = ("auto", "torch", "cuda", "host")
+_warned_auto = False
 
 
 @dataclass
@@ -44,12 +46,44 @@ class GaussianRender:
     radii: Tensor  # [N]
 
 
-def _choose_backend(backend: str) -> str:
+def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
+    """The tile rasterizer for `backend`: "torch" (reference), "cuda" (kernels; float32 tensors on a
+    GPU), "host" (the kernels' math compiled for the CPU), "auto" = "cuda" for float32 GPU tensors,
+    "host" for CPU tensors, each compiled on first use, else (or if that build fails, with one
+    warning) "torch". The compiled backends take at most 13 colour channels."""
+    global _warned_auto
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
+    from . import compiled
+    from .build import BuildError
+
+    fits = channels + 3 <= compiled.MAX_FEATURES
+    if backend == "auto":
+        if means.is_cuda and means.dtype == torch.float32 and fits:
+            choice = "cuda"
+        elif means.device.type == "cpu" and fits:
+            choice = "host"
+        else:
+            return reference.rasterize_tiles
+        try:
+            return compiled.tile_rasterizer(choice)
+        except BuildError as exc:
+            if not _warned_auto:
+                import warnings
+
+                warnings.warn(f"{exc}; using the PyTorch reference backend")
+                _warned_auto = True
+            return reference.rasterize_tiles
+    if backend == "torch":
+        return reference.rasterize_tiles
     if backend == "cuda":
-        raise ValueError("backend='cuda': the CUDA extension of rasterizer_cuda is not built in this version; use 'torch' or 'auto'")
-    return "torch"
+        if not means.is_cuda or means.dtype != torch.float32:
+            raise ValueError(f"backend='cuda': expected float32 tensors on a CUDA device, got {means.dtype} on {means.device}")
+    elif means.device.type != "cpu":
+        raise ValueError(f"backend='host': expected CPU tensors, got {means.device}")
+    if not fits:
+        raise ValueError(f"colors: backend={backend!r} takes at most {compiled.MAX_FEATURES - 3} colour channels, got {channels}")
+    return compiled.tile_rasterizer(backend)
 
 
 def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device) -> None:
@@ -146,8 +180,9 @@ def rasterize_surfels(
     _check_rotation_scale(quats, scales, 2, n, dtype, device)
     _check_camera(viewmat, K, width, height, near, far, dtype, device)
     bg = _background(background, channels, dtype, device)
-    _choose_backend(backend)
-    out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg, near, far)
+    tiles = _choose_backend(backend, means, channels)
+    out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg,
+                                   near, far, tiles)
     return SurfelRender(**out)
 
 
@@ -188,9 +223,9 @@ def rasterize_gaussians(
         raise ValueError(f"eps2d: expected >= 0, got {eps2d}")
     _check_camera(viewmat, K, width, height, near, far, dtype, device)
     bg = _background(background, channels, dtype, device)
-    _choose_backend(backend)
+    tiles = _choose_backend(backend, means, channels)
     out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
-                                     width, height, bg, near, far, eps2d)
+                                     width, height, bg, near, far, eps2d, tiles)
     out.pop("distortion")
     return GaussianRender(**out)
 

@@ -3,12 +3,18 @@ re-implementation of the 2DGS loop, autograd's numerical check, invariances and 
 
 from __future__ import annotations
 
+import functools
 import math
 
 import pytest
 import torch
 
-from rasterizer_cuda import normal_from_depth, rasterize_gaussians, rasterize_surfels
+import rasterizer_cuda
+from rasterizer_cuda import normal_from_depth
+
+# these tests are about the reference itself: pin it (the default "auto" picks a compiled backend)
+rasterize_surfels = functools.partial(rasterizer_cuda.rasterize_surfels, backend="torch")
+rasterize_gaussians = functools.partial(rasterizer_cuda.rasterize_gaussians, backend="torch")
 from rasterizer_cuda.reference.common import quat_to_rotmat
 
 

@@ -34,7 +34,8 @@ def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) 
     Returns [T,P,F+4]: the weighted features, then accumulated alpha A = sum w, depth sum D = sum
     w z, median depth (z of the last splat composited while T > 0.5; 0 where nothing is) and the
     2DGS distortion sum_i w_i (m_i² A_{i-1} + M2_{i-1} - 2 m_i M1_{i-1}) =
-    sum_{i,j<i} w_i w_j (m_i - m_j)², m = ndc_depth(z) (squared differences as the official CUDA).
+    sum_{i,j<i} w_i w_j (m_i - m_j)², m = ndc_depth(z) (squared differences as the official CUDA),
+    with m taken relative to the pixel's first hit (same value, centred moments for float32).
     Compositing stops before the splat that would push T below TRANSMITTANCE_THRESHOLD.
     """
     one_minus = 1.0 - alpha
@@ -57,6 +58,9 @@ def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) 
 
     z_safe = z * hit + near * (1.0 - hit)
     m = ndc_depth(z_safe, near, far)
+    with torch.no_grad():  # centre m on the first hit: the distortion is shift-invariant, float32 cancels less
+        shift = m.gather(1, hit.argmax(dim=1, keepdim=True))
+    m = m - shift
     wm = w * m
     wm2 = wm * m
     a_prev = torch.cumsum(w, 1) - w

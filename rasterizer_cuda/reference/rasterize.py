@@ -20,6 +20,9 @@ TILE_SIZE = 4  # 4x4 tiles: fewest wasted splat-pixel pairs on a CPU (16x16 is t
 PAIR_BUDGET = 1 << 18  # splat-pixel pairs evaluated per chunk
 
 PairFn = Callable[[Tensor, Tensor, Tensor], tuple[Tensor, Tensor]]
+PAIR_FNS: dict[str, PairFn] = {"surfel": surfel_rho_depth, "gaussian": gaussian_rho_depth}
+# (center, opacities, pair_params, feats, box, visible, depth, kind, width, height, near, far) -> (image, on_screen)
+TileFn = Callable[..., tuple[Tensor, Tensor]]
 
 
 def rasterize_tiles(
@@ -30,14 +33,16 @@ def rasterize_tiles(
     box: Tensor,
     visible: Tensor,
     depth: Tensor,
-    pair_fn: PairFn,
+    kind: str,
     width: int,
     height: int,
     near: float,
     far: float,
 ) -> tuple[Tensor, Tensor]:
     """Composite all splats into an [H,W,F+4] buffer (features, A, D, median, distortion, see
-    `composite`) and return it with the per-splat on-screen mask."""
+    `composite`) and return it with the per-splat on-screen mask. `kind` ("surfel" | "gaussian")
+    picks the (splat, pixel) function; the compiled backends implement the same signature."""
+    pair_fn = PAIR_FNS[kind]
     n, f = feats.shape
     dtype, device = feats.dtype, feats.device
     cut2 = opacity_cutoff_sq(opacities)
@@ -108,8 +113,10 @@ def render_surfels(
     background: Tensor,
     near: float,
     far: float,
+    tiles: TileFn = rasterize_tiles,
 ) -> dict[str, Tensor]:
-    """2DGS surfel rendering; see `rasterizer_cuda.api.rasterize_surfels` for the outputs."""
+    """2DGS surfel rendering; see `rasterizer_cuda.api.rasterize_surfels` for the outputs. `tiles`
+    is the tile rasterizer (this reference, or a compiled backend with the same signature)."""
     T, normal_world = surfel_transform(means, quats, scales, viewmat, K)
     z_center = T[:, 2, 2]
     visible = _in_depth_range(z_center.detach(), opacities.detach(), near, far)
@@ -123,9 +130,9 @@ def render_surfels(
     rgb = splat_colors(colors, sh_degree, means, viewmat)
     normal = facing_normal(normal_world, means, viewmat)
     feats = torch.cat([rgb, normal], dim=1)
-    image, on_screen = rasterize_tiles(
+    image, on_screen = tiles(
         torch.stack([xc, yc], dim=1), opacities, pair_params, feats, box, visible, z_center.detach(),
-        surfel_rho_depth, width, height, near, far,
+        "surfel", width, height, near, far,
     )
     out = _finish(image, rgb.shape[1], background)
     out["radii"] = radius * on_screen
@@ -149,6 +156,7 @@ def render_gaussians(
     near: float,
     far: float,
     eps2d: float,
+    tiles: TileFn = rasterize_tiles,
 ) -> dict[str, Tensor]:
     """3D-Gaussian (EWA) rendering; see `rasterizer_cuda.api.rasterize_gaussians`."""
     if covars is None:
@@ -160,8 +168,8 @@ def render_gaussians(
     rgb = splat_colors(colors, sh_degree, means, viewmat)
     normal = facing_normal(flattest_axis(quats, scales, covars), means, viewmat)
     feats = torch.cat([rgb, normal], dim=1)
-    image, on_screen = rasterize_tiles(
-        center, opacities, pair_params, feats, box, visible, z.detach(), gaussian_rho_depth,
+    image, on_screen = tiles(
+        center, opacities, pair_params, feats, box, visible, z.detach(), "gaussian",
         width, height, near, far,
     )
     out = _finish(image, rgb.shape[1], background)

@@ -1,0 +1,63 @@
+"""The compiled tile rasterizers (CUDA kernels, or their host build) behind the reference's
+`rasterize_tiles` signature, with the hand-written backward wired into autograd.
+
+Per-splat preprocessing (transform matrices, intersection planes, SH colours, screen bounds) stays
+the reference's PyTorch code (`reference/rasterize.py`), run on the tensors' device with autograd;
+the compiled code does what scales with splat-pixel pairs: tile binning (radix sort on
+(tile, depth)), front-to-back compositing and its backward.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from .build import load
+
+KINDS = {"surfel": 0, "gaussian": 1}
+MAX_FEATURES = 16  # csrc/rasterize_math.h: colour channels + 3 normal
+CUDA_TILE = 16
+HOST_TILE = 8  # fewer wasted splat-pixel pairs per tile on a CPU than 16
+
+
+class _RasterizeTiles(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, module, kind: int, tile_size: int, poison: bool, center: Tensor, opacities: Tensor,
+                pair_params: Tensor, feats: Tensor, box: Tensor, visible: Tensor, depth: Tensor, width: int,
+                height: int, near: float, far: float):
+        image, aux, last, median_pos, sorted_ids, ranges, on_screen, meta = module.rasterize_forward(
+            center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), box.detach(), visible,
+            depth.detach().float(), kind, width, height, near, far, tile_size, poison)
+        ctx.module, ctx.kind, ctx.size = module, kind, (width, height, near, far)
+        ctx.save_for_backward(center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta)
+        ctx.mark_non_differentiable(on_screen)
+        return image, on_screen
+
+    @staticmethod
+    def backward(ctx, grad_image: Tensor, _grad_on_screen):
+        center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta = ctx.saved_tensors
+        width, height, near, far = ctx.size
+        g_center, g_opacity, g_params, g_feats = ctx.module.rasterize_backward(
+            center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), ctx.kind, width, height, near,
+            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous())
+        return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None)
+
+
+def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[Tensor, Tensor]]:
+    """`rasterize_tiles` of the compiled `backend` ("cuda" or "host"); `poison` fills the output
+    buffers with NaN before the kernels run (tests: every pixel must be written)."""
+    module = load(backend)
+    tile_size = CUDA_TILE if backend == "cuda" else HOST_TILE
+
+    def rasterize_tiles(center: Tensor, opacities: Tensor, pair_params: Tensor, feats: Tensor, box: Tensor,
+                        visible: Tensor, depth: Tensor, kind: str, width: int, height: int, near: float,
+                        far: float) -> tuple[Tensor, Tensor]:
+        if feats.shape[1] > MAX_FEATURES:
+            raise ValueError(f"colors: the compiled backends take at most {MAX_FEATURES - 3} colour channels, got "
+                             f"{feats.shape[1] - 3}; use backend='torch'")
+        return _RasterizeTiles.apply(module, KINDS[kind], tile_size, poison, center, opacities, pair_params, feats,
+                                     box.double(), visible, depth, width, height, float(near), float(far))
+
+    return rasterize_tiles

@@ -1,0 +1,382 @@
+// CUDA kernels of the tile rasterizer: per-splat tile counting, duplication into (tile, depth) keys,
+// radix sort (cub), tile ranges, per-tile front-to-back compositing with early stop, and the backward
+// pass back to front with warp-reduced atomics. The per-splat and per-pixel math is rasterize_math.h,
+// shared with the host build (rasterize_host.cpp) that the CPU tests run.
+#include <c10/cuda/CUDAStream.h>
+#include <c10/cuda/CUDAGuard.h>
+#include <torch/extension.h>
+
+#include <cub/cub.cuh>
+
+#include "rasterize_math.h"
+
+using namespace r2d;
+
+#define R2D_CUDA_CHECK(expr)                                                                         \
+    do {                                                                                             \
+        const cudaError_t err_ = (expr);                                                             \
+        TORCH_CHECK(err_ == cudaSuccess, "rasterizer_cuda: ", #expr, " failed: ", cudaGetErrorString(err_)); \
+    } while (0)
+#define R2D_LAUNCH_CHECK() R2D_CUDA_CHECK(cudaGetLastError())
+
+namespace {
+
+constexpr int BLOCK = TILE_SIZE * TILE_SIZE;
+constexpr int LINEAR_THREADS = 256;
+
+int blocks_for(int64_t n) { return int((n + LINEAR_THREADS - 1) / LINEAR_THREADS); }
+
+// binning.bin_splats, step 1: tiles touched by each splat.
+__global__ void count_tiles_kernel(int64_t n, const double* __restrict__ box, const bool* __restrict__ visible,
+                                   int width, int height, int32_t* __restrict__ rects, int64_t* __restrict__ counts) {
+    const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+    if (i >= n) return;
+    int rect[4];
+    counts[i] = tile_rect(box + 4 * i, visible[i], width, height, TILE_SIZE, rect);
+    for (int k = 0; k < 4; ++k) rects[4 * i + k] = rect[k];
+}
+
+// Step 2: one (tile, depth) key and splat id per touched tile, at the splat's offset.
+__global__ void duplicate_kernel(int64_t n, const int32_t* __restrict__ rects, const int64_t* __restrict__ ends,
+                                 const int64_t* __restrict__ counts, const float* __restrict__ depth, int tiles_x,
+                                 uint64_t* __restrict__ keys, int32_t* __restrict__ ids) {
+    const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+    if (i >= n || counts[i] == 0) return;
+    int64_t out = ends[i] - counts[i];
+    const int32_t* r = rects + 4 * i;
+    for (int ty = r[2]; ty <= r[3]; ++ty)
+        for (int tx = r[0]; tx <= r[1]; ++tx) {
+            keys[out] = pair_key(ty * tiles_x + tx, depth[i]);
+            ids[out] = int32_t(i);
+            ++out;
+        }
+}
+
+// Step 4: [start, end) of every tile in the sorted pairs.
+__global__ void tile_ranges_kernel(int64_t p, const uint64_t* __restrict__ keys, int32_t* __restrict__ ranges) {
+    const int64_t k = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+    if (k >= p) return;
+    const uint32_t tile = uint32_t(keys[k] >> 32);
+    if (k == 0 || uint32_t(keys[k - 1] >> 32) != tile) ranges[2 * tile] = int32_t(k);
+    if (k == p - 1 || uint32_t(keys[k + 1] >> 32) != tile) ranges[2 * tile + 1] = int32_t(k + 1);
+}
+
+template <Kind K> constexpr int params_of() { return K == Kind::Surfel ? SURFEL_PARAMS : GAUSSIAN_PARAMS; }
+
+// composite.composite over one tile: one thread per pixel, splats streamed through shared memory.
+template <Kind K>
+__global__ void __launch_bounds__(BLOCK)
+forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
+               const float* __restrict__ center, const float* __restrict__ opacity, const float* __restrict__ params,
+               const float* __restrict__ feats, int nf, int width, int height, float near, float far,
+               float* __restrict__ image, float* __restrict__ aux, int32_t* __restrict__ last,
+               int32_t* __restrict__ median_pos) {
+    constexpr int Q = params_of<K>();
+    __shared__ float s_center[BLOCK][2];
+    __shared__ float s_opacity[BLOCK];
+    __shared__ float s_cutoff[BLOCK];
+    __shared__ float s_params[BLOCK][Q];
+    __shared__ float s_feats[BLOCK][MAX_FEATURES];
+    const int tile = blockIdx.x;
+    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
+    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
+    const bool inside = x < width && y < height;
+    const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
+    const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
+    PixelState<float> s;
+    pixel_init(s, !inside);
+    for (int batch = start; batch < end; batch += BLOCK) {
+        if (__syncthreads_and(s.done)) break;
+        const int k = batch + int(threadIdx.x);
+        if (k < end) {
+            const int32_t i = sorted[k];
+            s_center[threadIdx.x][0] = center[2 * i];
+            s_center[threadIdx.x][1] = center[2 * i + 1];
+            s_opacity[threadIdx.x] = opacity[i];
+            s_cutoff[threadIdx.x] = opacity_cutoff_sq(opacity[i]);
+            for (int c = 0; c < Q; ++c) s_params[threadIdx.x][c] = params[int64_t(Q) * i + c];
+            for (int c = 0; c < MAX_FEATURES; ++c) s_feats[threadIdx.x][c] = c < nf ? feats[int64_t(nf) * i + c] : 0.f;
+        }
+        __syncthreads();
+        const int count = min(BLOCK, end - batch);
+        for (int j = 0; j < count && !s.done; ++j) {
+            const float dx = pix_x - s_center[j][0], dy = pix_y - s_center[j][1];
+            float rho, z, raw;
+            bool use3d, clamped;
+            rho_depth<K>(s_params[j], dx, dy, rho, z, use3d);
+            const float alpha = splat_alpha(rho, z, s_opacity[j], s_cutoff[j], near, raw, clamped);
+            composite_step(s, alpha, z, s_feats[j], nf, batch + j, near, far);
+        }
+    }
+    if (!inside) return;
+    const int64_t pix = int64_t(y) * width + x;
+    float* out = image + pix * (nf + 4);
+    for (int c = 0; c < nf; ++c) out[c] = s.feat[c];
+    out[nf] = s.acc;
+    out[nf + 1] = s.depth_sum;
+    out[nf + 2] = s.median;
+    out[nf + 3] = s.distortion;
+    aux[4 * pix] = s.transmittance;
+    aux[4 * pix + 1] = s.m1;
+    aux[4 * pix + 2] = s.m2;
+    aux[4 * pix + 3] = s.m_shift;
+    last[pix] = s.last;
+    median_pos[pix] = s.median_pos;
+}
+
+__device__ __forceinline__ float warp_sum(float v) {
+    for (int off = 16; off > 0; off >>= 1) v += __shfl_down_sync(0xffffffffu, v, off);
+    return v;
+}
+
+// The backward of forward_kernel: back to front from each pixel's last composited splat; the
+// per-splat gradients of a warp are summed with shuffles, then added once per warp.
+template <Kind K>
+__global__ void __launch_bounds__(BLOCK)
+backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
+                const float* __restrict__ center, const float* __restrict__ opacity, const float* __restrict__ params,
+                const float* __restrict__ feats, int nf, int width, int height, float near, float far,
+                const float* __restrict__ image, const float* __restrict__ aux, const int32_t* __restrict__ last,
+                const int32_t* __restrict__ median_pos, const float* __restrict__ grad_image,
+                float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
+                float* __restrict__ g_feats) {
+    constexpr int Q = params_of<K>();
+    __shared__ int32_t s_id[BLOCK];
+    __shared__ float s_center[BLOCK][2];
+    __shared__ float s_opacity[BLOCK];
+    __shared__ float s_cutoff[BLOCK];
+    __shared__ float s_params[BLOCK][Q];
+    __shared__ float s_feats[BLOCK][MAX_FEATURES];
+    __shared__ int32_t s_block_last;
+    const int tile = blockIdx.x;
+    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
+    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
+    const bool inside = x < width && y < height;
+    const int start = ranges[2 * tile];
+    const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
+    const int lane = int(threadIdx.x) % 32;
+
+    PixelGrad<float> g;
+    int32_t my_last = -1;
+    if (inside) {
+        const int64_t pix = int64_t(y) * width + x;
+        const float* gi = grad_image + pix * (nf + 4);
+        for (int c = 0; c < MAX_FEATURES; ++c) g.g_feat[c] = c < nf ? gi[c] : 0.f;
+        g.g_acc = gi[nf];
+        g.g_depth = gi[nf + 1];
+        g.g_median = gi[nf + 2];
+        g.g_distortion = gi[nf + 3];
+        g.acc = image[pix * (nf + 4) + nf];
+        g.transmittance = aux[4 * pix];
+        g.m1 = aux[4 * pix + 1];
+        g.m2 = aux[4 * pix + 2];
+        g.m_shift = aux[4 * pix + 3];
+        g.behind = 0.f;
+        g.median_pos = median_pos[pix];
+        my_last = last[pix];
+    }
+    if (threadIdx.x == 0) s_block_last = -1;
+    __syncthreads();
+    atomicMax(&s_block_last, my_last);
+    __syncthreads();
+    const int stop = s_block_last + 1;
+
+    for (int batch_end = stop; batch_end > start; batch_end -= BLOCK) {
+        const int batch_start = max(start, batch_end - BLOCK);
+        __syncthreads();
+        const int k_load = batch_start + int(threadIdx.x);
+        if (k_load < batch_end) {
+            const int32_t i = sorted[k_load];
+            s_id[threadIdx.x] = i;
+            s_center[threadIdx.x][0] = center[2 * i];
+            s_center[threadIdx.x][1] = center[2 * i + 1];
+            s_opacity[threadIdx.x] = opacity[i];
+            s_cutoff[threadIdx.x] = opacity_cutoff_sq(opacity[i]);
+            for (int c = 0; c < Q; ++c) s_params[threadIdx.x][c] = params[int64_t(Q) * i + c];
+            for (int c = 0; c < MAX_FEATURES; ++c) s_feats[threadIdx.x][c] = c < nf ? feats[int64_t(nf) * i + c] : 0.f;
+        }
+        __syncthreads();
+        for (int k = batch_end - 1; k >= batch_start; --k) {
+            const int j = k - batch_start;
+            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+            for (int c = 0; c < Q; ++c) gq[c] = 0.f;
+            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
+            bool active = inside && k <= my_last;
+            if (active) {
+                const float dx = pix_x - s_center[j][0], dy = pix_y - s_center[j][1];
+                float rho, z, raw;
+                bool use3d, clamped;
+                rho_depth<K>(s_params[j], dx, dy, rho, z, use3d);
+                const float alpha = splat_alpha(rho, z, s_opacity[j], s_cutoff[j], near, raw, clamped);
+                active = alpha > 0.f;
+                if (active) {
+                    float g_alpha, g_z, g_rho;
+                    composite_step_vjp(g, alpha, z, s_feats[j], nf, k, near, far, g_alpha, g_z, gf);
+                    splat_alpha_vjp(rho, raw, s_opacity[j], clamped, g_alpha, g_o, g_rho);
+                    rho_depth_vjp<K>(s_params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
+                }
+            }
+            if (!__any_sync(0xffffffffu, active)) continue;
+            g_dx = warp_sum(g_dx);
+            g_dy = warp_sum(g_dy);
+            g_o = warp_sum(g_o);
+            for (int c = 0; c < Q; ++c) gq[c] = warp_sum(gq[c]);
+            for (int c = 0; c < MAX_FEATURES; ++c)
+                if (c < nf) gf[c] = warp_sum(gf[c]);
+            if (lane == 0) {
+                const int32_t i = s_id[j];
+                atomicAdd(g_center + 2 * i, -g_dx);
+                atomicAdd(g_center + 2 * i + 1, -g_dy);
+                atomicAdd(g_opacity + i, g_o);
+                for (int c = 0; c < Q; ++c) atomicAdd(g_params + int64_t(Q) * i + c, gq[c]);
+                for (int c = 0; c < nf; ++c) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
+            }
+        }
+    }
+}
+
+void check_cuda(const torch::Tensor& t, const char* name, c10::ScalarType dtype) {
+    TORCH_CHECK(t.is_cuda(), "rasterizer_cuda: ", name, " must be a CUDA tensor");
+    TORCH_CHECK(t.scalar_type() == dtype, "rasterizer_cuda: ", name, " must be ", c10::toString(dtype));
+}
+
+void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
+                  const torch::Tensor& feats, int64_t kind) {
+    TORCH_CHECK(kind == 0 || kind == 1, "rasterizer_cuda: kind must be 0 (surfel) or 1 (gaussian)");
+    check_cuda(center, "center", torch::kFloat32);
+    check_cuda(opacity, "opacities", torch::kFloat32);
+    check_cuda(params, "pair_params", torch::kFloat32);
+    check_cuda(feats, "feats", torch::kFloat32);
+    const int64_t want_q = kind == 0 ? SURFEL_PARAMS : GAUSSIAN_PARAMS;
+    TORCH_CHECK(params.dim() == 2 && params.size(1) == want_q, "rasterizer_cuda: pair_params must be [N,", want_q, "]");
+    TORCH_CHECK(feats.dim() == 2 && feats.size(1) <= MAX_FEATURES, "rasterizer_cuda: at most ", MAX_FEATURES,
+                " features per splat");
+    const int64_t n = params.size(0);
+    TORCH_CHECK(center.dim() == 2 && center.size(0) == n && center.size(1) == 2 && opacity.numel() == n &&
+                    feats.size(0) == n,
+                "rasterizer_cuda: inputs disagree on N");
+    TORCH_CHECK(n < (int64_t(1) << 31), "rasterizer_cuda: too many splats");
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
+                                             torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
+                                             torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
+                                             double near, double far, int64_t tile_size, bool poison) {
+    check_inputs(center, opacity, params, feats, kind);
+    TORCH_CHECK(tile_size == TILE_SIZE, "rasterizer_cuda: the CUDA kernels use ", TILE_SIZE, "x", TILE_SIZE, " tiles");
+    check_cuda(box, "box", torch::kFloat64);
+    check_cuda(visible, "visible", torch::kBool);
+    check_cuda(depth, "depth", torch::kFloat32);
+    TORCH_CHECK(width > 0 && height > 0 && width * height < (int64_t(1) << 31), "rasterizer_cuda: bad image size");
+    const c10::cuda::CUDAGuard guard(center.device());
+    cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+    center = center.contiguous();
+    opacity = opacity.contiguous();
+    params = params.contiguous();
+    feats = feats.contiguous();
+    box = box.contiguous();
+    visible = visible.contiguous();
+    depth = depth.contiguous();
+    const int64_t n = params.size(0);
+    const int nf = int(feats.size(1));
+    const int tiles_x = int((width + TILE_SIZE - 1) / TILE_SIZE), tiles_y = int((height + TILE_SIZE - 1) / TILE_SIZE);
+    const int64_t n_tiles = int64_t(tiles_x) * tiles_y;
+    auto i64 = center.options().dtype(torch::kInt64);
+    auto i32 = center.options().dtype(torch::kInt32);
+
+    auto counts = torch::zeros({n}, i64);
+    auto rects = torch::empty({n, 4}, i32);
+    if (n > 0) {
+        count_tiles_kernel<<<blocks_for(n), LINEAR_THREADS, 0, stream>>>(
+            n, box.data_ptr<double>(), visible.data_ptr<bool>(), int(width), int(height), rects.data_ptr<int32_t>(),
+            counts.data_ptr<int64_t>());
+        R2D_LAUNCH_CHECK();
+    }
+    auto ends = counts.cumsum(0);
+    const int64_t p = n > 0 ? ends[n - 1].item<int64_t>() : 0;
+    TORCH_CHECK(p < (int64_t(1) << 31), "rasterizer_cuda: too many (tile, splat) pairs: ", p);
+    auto keys_in = torch::empty({p}, i64);
+    auto ids_in = torch::empty({p}, i32);
+    auto keys_out = torch::empty({p}, i64);
+    auto sorted = torch::empty({p}, i32);
+    auto ranges = torch::zeros({n_tiles, 2}, i32);
+    if (p > 0) {
+        duplicate_kernel<<<blocks_for(n), LINEAR_THREADS, 0, stream>>>(
+            n, rects.data_ptr<int32_t>(), ends.data_ptr<int64_t>(), counts.data_ptr<int64_t>(), depth.data_ptr<float>(),
+            tiles_x, reinterpret_cast<uint64_t*>(keys_in.data_ptr<int64_t>()), ids_in.data_ptr<int32_t>());
+        R2D_LAUNCH_CHECK();
+        int tile_bits = 1;
+        while ((int64_t(1) << tile_bits) < n_tiles) ++tile_bits;
+        const auto* kin = reinterpret_cast<const uint64_t*>(keys_in.data_ptr<int64_t>());
+        auto* kout = reinterpret_cast<uint64_t*>(keys_out.data_ptr<int64_t>());
+        size_t temp_bytes = 0;
+        R2D_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(nullptr, temp_bytes, kin, kout, ids_in.data_ptr<int32_t>(),
+                                                       sorted.data_ptr<int32_t>(), p, 0, 32 + tile_bits, stream));
+        auto temp = torch::empty({int64_t(temp_bytes)}, center.options().dtype(torch::kUInt8));
+        R2D_CUDA_CHECK(cub::DeviceRadixSort::SortPairs(temp.data_ptr(), temp_bytes, kin, kout,
+                                                       ids_in.data_ptr<int32_t>(), sorted.data_ptr<int32_t>(), p, 0,
+                                                       32 + tile_bits, stream));
+        tile_ranges_kernel<<<blocks_for(p), LINEAR_THREADS, 0, stream>>>(
+            p, reinterpret_cast<const uint64_t*>(keys_out.data_ptr<int64_t>()), ranges.data_ptr<int32_t>());
+        R2D_LAUNCH_CHECK();
+    }
+    auto image = torch::empty({height, width, nf + 4}, feats.options());
+    auto aux = torch::empty({height, width, 4}, feats.options());
+    auto last = torch::empty({height, width}, i32);
+    auto median_pos = torch::empty({height, width}, i32);
+    if (poison) {
+        image.fill_(std::numeric_limits<float>::quiet_NaN());
+        aux.fill_(std::numeric_limits<float>::quiet_NaN());
+        last.fill_(std::numeric_limits<int32_t>::min());
+        median_pos.fill_(std::numeric_limits<int32_t>::min());
+    }
+    auto launch = kind == 0 ? forward_kernel<Kind::Surfel> : forward_kernel<Kind::Gaussian>;
+    launch<<<int(n_tiles), BLOCK, 0, stream>>>(
+        sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
+        opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
+        float(near), float(far), image.data_ptr<float>(), aux.data_ptr<float>(), last.data_ptr<int32_t>(),
+        median_pos.data_ptr<int32_t>());
+    R2D_LAUNCH_CHECK();
+    auto meta = torch::tensor({int64_t(tiles_x), int64_t(tiles_y), int64_t(TILE_SIZE)}, torch::kInt64);
+    return {image, aux, last, median_pos, sorted, ranges, counts > 0, meta};
+}
+
+std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
+                                              torch::Tensor feats, int64_t kind, int64_t width, int64_t height,
+                                              double near, double far, torch::Tensor image, torch::Tensor aux,
+                                              torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
+                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image) {
+    check_inputs(center, opacity, params, feats, kind);
+    check_cuda(grad_image, "grad_image", torch::kFloat32);
+    const c10::cuda::CUDAGuard guard(center.device());
+    cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+    center = center.contiguous();
+    opacity = opacity.contiguous();
+    params = params.contiguous();
+    feats = feats.contiguous();
+    grad_image = grad_image.contiguous();
+    const int nf = int(feats.size(1));
+    TORCH_CHECK(grad_image.sizes() == image.sizes(), "rasterizer_cuda: grad_image has the wrong shape");
+    auto m = meta.cpu();
+    const int tiles_x = int(m[0].item<int64_t>()), tiles_y = int(m[1].item<int64_t>());
+    auto g_center = torch::zeros_like(center);
+    auto g_opacity = torch::zeros_like(opacity);
+    auto g_params = torch::zeros_like(params);
+    auto g_feats = torch::zeros_like(feats);
+    auto launch = kind == 0 ? backward_kernel<Kind::Surfel> : backward_kernel<Kind::Gaussian>;
+    launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
+        sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
+        opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
+        float(near), float(far), image.data_ptr<float>(), aux.data_ptr<float>(), last.data_ptr<int32_t>(),
+        median_pos.data_ptr<int32_t>(), grad_image.data_ptr<float>(), g_center.data_ptr<float>(),
+        g_opacity.data_ptr<float>(), g_params.data_ptr<float>(), g_feats.data_ptr<float>());
+    R2D_LAUNCH_CHECK();
+    return {g_center, g_opacity, g_params, g_feats};
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+    m.def("rasterize_forward", &rasterize_forward, "tile rasterizer forward (CUDA)");
+    m.def("rasterize_backward", &rasterize_backward, "tile rasterizer backward (CUDA)");
+}

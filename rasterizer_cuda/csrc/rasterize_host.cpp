@@ -1,0 +1,258 @@
+// Host build of the tile rasterizer: the same binning and per-pixel math as the CUDA kernels
+// (rasterize_math.h), with loops in place of thread blocks. CPU tests compare it against the PyTorch
+// reference, so they exercise exactly the math the kernels run.
+#include <torch/extension.h>
+
+#include <algorithm>
+#include <limits>
+#include <numeric>
+#include <vector>
+
+#include "rasterize_math.h"
+
+using namespace r2d;
+
+namespace {
+
+struct Bins {
+    torch::Tensor sorted_ids;  // [P] int32
+    torch::Tensor ranges;      // [tiles, 2] int32: [start, end) of each tile in sorted_ids
+    torch::Tensor on_screen;   // [N] bool
+    int tiles_x, tiles_y, tile_size;
+};
+
+// binning.bin_splats: duplicate each visible splat per touched tile, sort by (tile, depth).
+Bins bin_splats(const torch::Tensor& box, const torch::Tensor& visible, const torch::Tensor& depth, int width,
+                int height, int tile_size) {
+    const int64_t n = box.size(0);
+    const int tiles_x = (width + tile_size - 1) / tile_size, tiles_y = (height + tile_size - 1) / tile_size;
+    auto box_c = box.contiguous();
+    auto vis = visible.contiguous();
+    auto z = depth.to(torch::kFloat32).contiguous();
+    const double* b = box_c.data_ptr<double>();
+    const bool* v = vis.data_ptr<bool>();
+    const float* zp = z.data_ptr<float>();
+    std::vector<uint64_t> keys;
+    std::vector<int32_t> ids;
+    auto on_screen = torch::zeros({n}, torch::kBool);
+    bool* on = on_screen.data_ptr<bool>();
+    for (int64_t i = 0; i < n; ++i) {
+        int rect[4];
+        if (tile_rect(b + 4 * i, v[i], width, height, tile_size, rect) == 0) continue;
+        on[i] = true;
+        for (int ty = rect[2]; ty <= rect[3]; ++ty)
+            for (int tx = rect[0]; tx <= rect[1]; ++tx) {
+                keys.push_back(pair_key(ty * tiles_x + tx, zp[i]));
+                ids.push_back(int32_t(i));
+            }
+    }
+    std::vector<int64_t> order(keys.size());
+    std::iota(order.begin(), order.end(), 0);
+    std::stable_sort(order.begin(), order.end(), [&](int64_t a, int64_t c) { return keys[a] < keys[c]; });
+    const int64_t p = int64_t(keys.size());
+    auto sorted = torch::empty({p}, torch::kInt32);
+    auto ranges = torch::zeros({int64_t(tiles_x) * tiles_y, 2}, torch::kInt32);
+    int32_t* s = sorted.data_ptr<int32_t>();
+    int32_t* r = ranges.data_ptr<int32_t>();
+    for (int64_t k = 0; k < p; ++k) {
+        s[k] = ids[order[k]];
+        const int tile = int(keys[order[k]] >> 32);
+        if (k == 0 || int(keys[order[k - 1]] >> 32) != tile) r[2 * tile] = int32_t(k);
+        if (k == p - 1 || int(keys[order[k + 1]] >> 32) != tile) r[2 * tile + 1] = int32_t(k + 1);
+    }
+    return {sorted, ranges, on_screen, tiles_x, tiles_y, tile_size};
+}
+
+template <Kind K, typename T>
+void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+                   int width, int height, T near, T far, T* image, T* aux, int32_t* last, int32_t* median_pos) {
+    const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
+    const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
+    const int ts = bins.tile_size, out_c = nf + 4;
+    at::parallel_for(0, int64_t(bins.tiles_x) * bins.tiles_y, 1, [&](int64_t t0, int64_t t1) {
+        for (int64_t tile = t0; tile < t1; ++tile) {
+            const int tx = int(tile % bins.tiles_x), ty = int(tile / bins.tiles_x);
+            for (int ly = 0; ly < ts; ++ly)
+                for (int lx = 0; lx < ts; ++lx) {
+                    const int x = tx * ts + lx, y = ty * ts + ly;
+                    if (x >= width || y >= height) continue;
+                    PixelState<T> s;
+                    pixel_init(s, false);
+                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
+                    for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
+                        const int32_t i = sorted[pos];
+                        const T dx = pix_x - center[2 * i], dy = pix_y - center[2 * i + 1];
+                        T rho, z, raw;
+                        bool use3d, clamped;
+                        rho_depth<K>(params + int64_t(q) * i, dx, dy, rho, z, use3d);
+                        const T alpha = splat_alpha(rho, z, opacity[i], opacity_cutoff_sq(opacity[i]), near, raw, clamped);
+                        composite_step(s, alpha, z, feats + int64_t(nf) * i, nf, pos, near, far);
+                    }
+                    T* out = image + (int64_t(y) * width + x) * out_c;
+                    for (int k = 0; k < nf; ++k) out[k] = s.feat[k];
+                    out[nf] = s.acc;
+                    out[nf + 1] = s.depth_sum;
+                    out[nf + 2] = s.median;
+                    out[nf + 3] = s.distortion;
+                    T* a = aux + (int64_t(y) * width + x) * 4;
+                    a[0] = s.transmittance;
+                    a[1] = s.m1;
+                    a[2] = s.m2;
+                    a[3] = s.m_shift;
+                    last[int64_t(y) * width + x] = s.last;
+                    median_pos[int64_t(y) * width + x] = s.median_pos;
+                }
+        }
+    });
+}
+
+template <Kind K, typename T>
+void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
+                    const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
+                    int height, T near, T far, const T* image, const T* aux, const int32_t* last,
+                    const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
+                    T* g_feats) {
+    // Per-thread gradient buffers (the CPU's stand-in for the kernels' atomics), summed at the end.
+    const int out_c = nf + 4, stride = 3 + q + nf;
+    const int threads = at::get_num_threads();
+    std::vector<std::vector<T>> buffers(threads);
+    at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
+        std::vector<T>& buf = buffers[at::get_thread_num()];
+        if (buf.empty()) buf.assign(size_t(n) * stride, T(0));
+        for (int64_t tile = t0; tile < t1; ++tile) {
+            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
+            for (int ly = 0; ly < ts; ++ly)
+                for (int lx = 0; lx < ts; ++lx) {
+                    const int x = tx * ts + lx, y = ty * ts + ly;
+                    if (x >= width || y >= height) continue;
+                    const int64_t pix = int64_t(y) * width + x;
+                    PixelGrad<T> g;
+                    const T* gi = grad_image + pix * out_c;
+                    for (int k = 0; k < MAX_FEATURES; ++k) g.g_feat[k] = k < nf ? gi[k] : T(0);
+                    g.g_acc = gi[nf];
+                    g.g_depth = gi[nf + 1];
+                    g.g_median = gi[nf + 2];
+                    g.g_distortion = gi[nf + 3];
+                    g.acc = image[pix * out_c + nf];
+                    g.transmittance = aux[pix * 4];
+                    g.m1 = aux[pix * 4 + 1];
+                    g.m2 = aux[pix * 4 + 2];
+                    g.m_shift = aux[pix * 4 + 3];
+                    g.behind = T(0);
+                    g.median_pos = median_pos[pix];
+                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
+                    for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
+                        const int32_t i = sorted[pos];
+                        const T* qi = params + int64_t(q) * i;
+                        const T dx = pix_x - center[2 * i], dy = pix_y - center[2 * i + 1];
+                        T rho, z, raw;
+                        bool use3d, clamped;
+                        rho_depth<K>(qi, dx, dy, rho, z, use3d);
+                        const T alpha = splat_alpha(rho, z, opacity[i], opacity_cutoff_sq(opacity[i]), near, raw, clamped);
+                        if (alpha <= T(0)) continue;
+                        T g_alpha, g_z, g_f[MAX_FEATURES];
+                        composite_step_vjp(g, alpha, z, feats + int64_t(nf) * i, nf, pos, near, far, g_alpha, g_z, g_f);
+                        T g_o, g_rho, g_dx, g_dy;
+                        splat_alpha_vjp(rho, raw, opacity[i], clamped, g_alpha, g_o, g_rho);
+                        T* b = buf.data() + int64_t(stride) * i;
+                        rho_depth_vjp<K>(qi, dx, dy, use3d, g_rho, g_z, b + 3, g_dx, g_dy);
+                        b[0] -= g_dx;
+                        b[1] -= g_dy;
+                        b[2] += g_o;
+                        for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
+                    }
+                }
+        }
+    });
+    for (const std::vector<T>& buf : buffers) {
+        if (buf.empty()) continue;
+        for (int64_t i = 0; i < n; ++i) {
+            const T* b = buf.data() + int64_t(stride) * i;
+            g_center[2 * i] += b[0];
+            g_center[2 * i + 1] += b[1];
+            g_opacity[i] += b[2];
+            for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
+            for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
+        }
+    }
+}
+
+void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
+                  const torch::Tensor& feats, int kind) {
+    TORCH_CHECK(kind == 0 || kind == 1, "rasterizer_cuda host: kind must be 0 (surfel) or 1 (gaussian)");
+    const int want_q = kind == 0 ? SURFEL_PARAMS : GAUSSIAN_PARAMS;
+    TORCH_CHECK(params.dim() == 2 && params.size(1) == want_q, "rasterizer_cuda host: params must be [N,", want_q, "]");
+    TORCH_CHECK(feats.dim() == 2 && feats.size(1) <= MAX_FEATURES, "rasterizer_cuda host: at most ", MAX_FEATURES,
+                " features per splat");
+    TORCH_CHECK(center.size(0) == params.size(0) && opacity.size(0) == params.size(0) && feats.size(0) == params.size(0),
+                "rasterizer_cuda host: inputs disagree on N");
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
+                                             torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
+                                             torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
+                                             double near, double far, int64_t tile_size, bool poison) {
+    check_inputs(center, opacity, params, feats, int(kind));
+    TORCH_CHECK(tile_size > 0, "rasterizer_cuda host: tile_size must be positive");
+    center = center.contiguous();
+    opacity = opacity.contiguous();
+    params = params.contiguous();
+    feats = feats.contiguous();
+    Bins bins = bin_splats(box.to(torch::kFloat64), visible, depth, int(width), int(height), int(tile_size));
+    const int nf = int(feats.size(1));
+    auto image = torch::empty({height, width, nf + 4}, feats.options());
+    auto aux = torch::empty({height, width, 4}, feats.options());
+    auto last = torch::empty({height, width}, torch::kInt32);
+    auto median_pos = torch::empty({height, width}, torch::kInt32);
+    if (poison) {
+        image.fill_(std::numeric_limits<double>::quiet_NaN());
+        aux.fill_(std::numeric_limits<double>::quiet_NaN());
+        last.fill_(std::numeric_limits<int32_t>::min());
+        median_pos.fill_(std::numeric_limits<int32_t>::min());
+    }
+    AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_forward_host", [&] {
+        using T = scalar_t;
+        auto fn = kind == 0 ? forward_tiles<Kind::Surfel, T> : forward_tiles<Kind::Gaussian, T>;
+        fn(bins, center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
+           feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
+           last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
+    });
+    auto meta = torch::tensor({int64_t(bins.tiles_x), int64_t(bins.tiles_y), int64_t(bins.tile_size)}, torch::kInt64);
+    return {image, aux, last, median_pos, bins.sorted_ids, bins.ranges, bins.on_screen, meta};
+}
+
+std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
+                                              torch::Tensor feats, int64_t kind, int64_t width, int64_t height,
+                                              double near, double far, torch::Tensor image, torch::Tensor aux,
+                                              torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
+                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image) {
+    check_inputs(center, opacity, params, feats, int(kind));
+    center = center.contiguous();
+    opacity = opacity.contiguous();
+    params = params.contiguous();
+    feats = feats.contiguous();
+    grad_image = grad_image.contiguous();
+    auto g_center = torch::zeros_like(center);
+    auto g_opacity = torch::zeros_like(opacity);
+    auto g_params = torch::zeros_like(params);
+    auto g_feats = torch::zeros_like(feats);
+    const int64_t* m = meta.data_ptr<int64_t>();
+    const int nf = int(feats.size(1));
+    AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_backward_host", [&] {
+        using T = scalar_t;
+        auto fn = kind == 0 ? backward_tiles<Kind::Surfel, T> : backward_tiles<Kind::Gaussian, T>;
+        fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
+           center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)), feats.data_ptr<T>(),
+           nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
+           last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>(), grad_image.data_ptr<T>(),
+           g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(), g_feats.data_ptr<T>());
+    });
+    return {g_center, g_opacity, g_params, g_feats};
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+    m.def("rasterize_forward", &rasterize_forward, "tile rasterizer forward (host build)");
+    m.def("rasterize_backward", &rasterize_backward, "tile rasterizer backward (host build)");
+}

@@ -1,0 +1,276 @@
+// Per-splat and per-(splat, pixel) math of the tile rasterizer, shared by the CUDA kernels
+// (rasterize_cuda.cu) and the host build (rasterize_host.cpp). Each function has a twin of the same
+// name in rasterizer_cuda/reference/*.py; read one against the other.
+#pragma once
+
+#include <cmath>
+#include <cstdint>
+
+#ifdef __CUDACC__
+#define R2D_HD __host__ __device__ __forceinline__
+#else
+#define R2D_HD inline
+#endif
+
+namespace r2d {
+
+// common.py
+constexpr double ALPHA_THRESHOLD = 1.0 / 255.0;  // a splat with alpha below this is skipped at a pixel
+constexpr double MAX_ALPHA = 0.99;               // alpha = min(MAX_ALPHA, opacity * G)
+constexpr double TRANSMITTANCE_THRESHOLD = 1e-4; // stop before the splat that would push T below this
+constexpr double MEDIAN_TRANSMITTANCE = 0.5;     // median depth: last splat composited while T > 0.5
+constexpr int MAX_FEATURES = 16;                 // per-splat features (colour channels + 3 normal)
+constexpr int MAX_PARAMS = 12;                   // per-splat pair parameters (surfel: A, B, C, T_w)
+constexpr int SURFEL_PARAMS = 12;
+constexpr int GAUSSIAN_PARAMS = 4;
+constexpr int TILE_SIZE = 16;                    // CUDA block = one 16x16 tile
+
+enum class Kind : int { Surfel = 0, Gaussian = 1 };
+
+R2D_HD float r_exp(float x) { return expf(x); }
+R2D_HD double r_exp(double x) { return exp(x); }
+R2D_HD float r_log(float x) { return logf(x); }
+R2D_HD double r_log(double x) { return log(x); }
+
+// common.opacity_cutoff_sq: largest rho at which opacity * exp(-rho/2) still reaches ALPHA_THRESHOLD.
+template <typename T> R2D_HD T opacity_cutoff_sq(T opacity) {
+    const T o = opacity > T(1e-30) ? opacity : T(1e-30);
+    return T(2) * r_log(o / T(ALPHA_THRESHOLD));
+}
+
+// common.ndc_depth: 2DGS's distortion depth m = far/(far-near) (1 - near/z).
+template <typename T> R2D_HD T ndc_depth(T z, T near, T far) { return (far / (far - near)) * (T(1) - near / z); }
+template <typename T> R2D_HD T ndc_depth_dz(T z, T near, T far) { return (far / (far - near)) * near / (z * z); }
+
+// common.pixel_range: integer pixels [first, last] whose centres (i + 0.5) lie in [lo, hi], clamped
+// to the image (first > last where the interval misses it). Clamped in floating point before the
+// cast so that infinite bounds are well defined.
+R2D_HD void pixel_range(double lo, double hi, int size, int& first, int& last) {
+    double f = ceil(lo - 0.5), l = floor(hi - 0.5);
+    f = f < 0.0 ? 0.0 : (f > size ? double(size) : f);
+    l = l < -1.0 ? -1.0 : (l > size - 1 ? double(size - 1) : l);
+    first = int(f);
+    last = int(l);
+}
+
+// binning.bin_splats, per splat: the tile rectangle [tx0, tx1] x [ty0, ty1] its box touches;
+// returns the number of tiles (0 when invisible or off screen).
+R2D_HD int tile_rect(const double* box, bool visible, int width, int height, int tile_size, int rect[4]) {
+    int c0, c1, r0, r1;
+    pixel_range(box[0], box[1], width, c0, c1);
+    pixel_range(box[2], box[3], height, r0, r1);
+    if (!visible || c0 > c1 || r0 > r1) {
+        rect[0] = rect[1] = rect[2] = rect[3] = 0;
+        return 0;
+    }
+    rect[0] = c0 / tile_size;
+    rect[1] = c1 / tile_size;
+    rect[2] = r0 / tile_size;
+    rect[3] = r1 / tile_size;
+    return (rect[1] - rect[0] + 1) * (rect[3] - rect[2] + 1);
+}
+
+// Sort key of a (tile, splat) pair: tile in the high 32 bits, the float32 bit pattern of the
+// (positive) centre depth in the low 32, so an unsigned radix sort orders by tile then depth.
+R2D_HD uint64_t pair_key(int tile, float depth) {
+    union { float f; uint32_t u; } bits;
+    bits.f = depth;
+    return (uint64_t(uint32_t(tile)) << 32) | uint64_t(bits.u);
+}
+
+// surfel_math.surfel_rho_depth: rho = min(u²+v², 2|d|²) and the depth z at pixel offset (dx, dy);
+// params = A, B, C, T_w (p = A + dx B + dy C; (u, v) = p_xy / p_z).
+template <typename T> R2D_HD void surfel_rho_depth(const T* q, T dx, T dy, T& rho, T& z, bool& use3d) {
+    const T px = q[0] + dx * q[3] + dy * q[6];
+    const T py = q[1] + dx * q[4] + dy * q[7];
+    const T pz = q[2] + dx * q[5] + dy * q[8];
+    const T rho2d = T(2) * (dx * dx + dy * dy);
+    use3d = (px * px + py * py <= rho2d * pz * pz) && (pz != T(0));
+    if (use3d) {
+        const T u = px / pz, v = py / pz;
+        rho = u * u + v * v;
+        z = u * q[9] + v * q[10] + q[11];
+    } else {
+        rho = rho2d;
+        z = q[11];
+    }
+}
+
+// Vector-Jacobian product of surfel_rho_depth: adds dL/dparams to g_q and returns dL/d(dx, dy).
+template <typename T>
+R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
+    if (!use3d) {
+        g_q[11] += g_z;
+        g_dx = T(4) * dx * g_rho;
+        g_dy = T(4) * dy * g_rho;
+        return;
+    }
+    const T px = q[0] + dx * q[3] + dy * q[6];
+    const T py = q[1] + dx * q[4] + dy * q[7];
+    const T pz = q[2] + dx * q[5] + dy * q[8];
+    const T u = px / pz, v = py / pz;
+    const T gu = T(2) * u * g_rho + q[9] * g_z;
+    const T gv = T(2) * v * g_rho + q[10] * g_z;
+    g_q[9] += u * g_z;
+    g_q[10] += v * g_z;
+    g_q[11] += g_z;
+    const T gp[3] = {gu / pz, gv / pz, -(gu * u + gv * v) / pz};
+    for (int k = 0; k < 3; ++k) {
+        g_q[k] += gp[k];
+        g_q[3 + k] += dx * gp[k];
+        g_q[6 + k] += dy * gp[k];
+    }
+    g_dx = gp[0] * q[3] + gp[1] * q[4] + gp[2] * q[5];
+    g_dy = gp[0] * q[6] + gp[1] * q[7] + gp[2] * q[8];
+}
+
+// gaussian_math.gaussian_rho_depth: rho = dᵀ Σ⁻¹ d with the conic (a, b, c); z = the centre depth.
+template <typename T> R2D_HD void gaussian_rho_depth(const T* q, T dx, T dy, T& rho, T& z) {
+    rho = q[0] * dx * dx + T(2) * q[1] * dx * dy + q[2] * dy * dy;
+    z = q[3];
+}
+
+template <typename T>
+R2D_HD void gaussian_rho_depth_vjp(const T* q, T dx, T dy, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
+    g_q[0] += dx * dx * g_rho;
+    g_q[1] += T(2) * dx * dy * g_rho;
+    g_q[2] += dy * dy * g_rho;
+    g_q[3] += g_z;
+    g_dx = (T(2) * q[0] * dx + T(2) * q[1] * dy) * g_rho;
+    g_dy = (T(2) * q[1] * dx + T(2) * q[2] * dy) * g_rho;
+}
+
+// One (splat, pixel) evaluation: rho and depth by kind.
+template <Kind K, typename T> R2D_HD void rho_depth(const T* q, T dx, T dy, T& rho, T& z, bool& use3d) {
+    if constexpr (K == Kind::Surfel) {
+        surfel_rho_depth(q, dx, dy, rho, z, use3d);
+    } else {
+        gaussian_rho_depth(q, dx, dy, rho, z);
+        use3d = false;
+    }
+}
+
+template <Kind K, typename T>
+R2D_HD void rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
+    if constexpr (K == Kind::Surfel) {
+        surfel_rho_depth_vjp(q, dx, dy, use3d, g_rho, g_z, g_q, g_dx, g_dy);
+    } else {
+        gaussian_rho_depth_vjp(q, dx, dy, g_rho, g_z, g_q, g_dx, g_dy);
+    }
+}
+
+// composite.splat_alpha: alpha = min(MAX_ALPHA, o exp(-rho/2)), 0 where rho is beyond the cutoff,
+// z is in front of the near plane or the alpha is below ALPHA_THRESHOLD. `raw` = o exp(-rho/2) and
+// `clamped` tell the vjp where the gradient flows.
+template <typename T> R2D_HD T splat_alpha(T rho, T z, T opacity, T cutoff_sq, T near, T& raw, bool& clamped) {
+    clamped = false;
+    raw = T(0);
+    if (!(rho <= cutoff_sq && z > near)) return T(0);
+    raw = opacity * r_exp(T(-0.5) * rho);
+    if (raw < T(ALPHA_THRESHOLD)) return T(0);
+    clamped = !(raw < T(MAX_ALPHA));
+    return clamped ? T(MAX_ALPHA) : raw;
+}
+
+// dL/dopacity and dL/drho of a non-zero alpha (zero where it is clamped).
+template <typename T> R2D_HD void splat_alpha_vjp(T rho, T raw, T opacity, bool clamped, T g_alpha, T& g_opacity, T& g_rho) {
+    if (clamped) {
+        g_opacity = T(0);
+        g_rho = T(0);
+        return;
+    }
+    g_opacity = r_exp(T(-0.5) * rho) * g_alpha;
+    g_rho = T(-0.5) * raw * g_alpha;
+}
+
+// composite.composite, one pixel: the running state of front-to-back compositing.
+template <typename T> struct PixelState {
+    T transmittance;           // T before the next splat
+    T feat[MAX_FEATURES];      // sum w f
+    T acc, depth_sum;          // A = sum w, D = sum w z
+    T m1, m2;                  // sum w m', sum w m'² with m' = m - m_shift (distortion moments)
+    T m_shift;                 // m of the first composited splat: the distortion is invariant to a
+                               // shift of m, and centred moments avoid float32 cancellation
+    T distortion;              // sum_i w_i (m_i² A_{i-1} + M2_{i-1} - 2 m_i M1_{i-1})
+    T median;                  // z of the last splat composited while T > 0.5
+    int32_t last;              // list position of the last composited splat, -1 = none
+    int32_t median_pos;        // list position of the median splat, -1 = none
+    bool done;                 // compositing stopped (or the pixel is outside the image)
+};
+
+template <typename T> R2D_HD void pixel_init(PixelState<T>& s, bool outside) {
+    s.transmittance = T(1);
+    for (int k = 0; k < MAX_FEATURES; ++k) s.feat[k] = T(0);
+    s.acc = s.depth_sum = s.m1 = s.m2 = s.distortion = s.median = s.m_shift = T(0);
+    s.last = -1;
+    s.median_pos = -1;
+    s.done = outside;
+}
+
+// Adds one splat (alpha, z, features f[nf]) at list position `pos`; sets s.done (and adds nothing)
+// when it would push T below TRANSMITTANCE_THRESHOLD.
+template <typename T>
+R2D_HD void composite_step(PixelState<T>& s, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far) {
+    if (alpha <= T(0)) return;
+    const T next = s.transmittance * (T(1) - alpha);
+    if (next < T(TRANSMITTANCE_THRESHOLD)) {
+        s.done = true;
+        return;
+    }
+    const T w = alpha * s.transmittance;
+#pragma unroll
+    for (int k = 0; k < MAX_FEATURES; ++k)
+        if (k < nf) s.feat[k] += w * f[k];
+    if (s.transmittance > T(MEDIAN_TRANSMITTANCE)) {
+        s.median = z;
+        s.median_pos = pos;
+    }
+    if (s.last < 0) s.m_shift = ndc_depth(z, near, far);
+    const T m = ndc_depth(z, near, far) - s.m_shift;
+    s.distortion += w * (m * m * s.acc + s.m2 - T(2) * m * s.m1);
+    s.acc += w;
+    s.depth_sum += w * z;
+    s.m1 += w * m;
+    s.m2 += w * m * m;
+    s.transmittance = next;
+    s.last = pos;
+}
+
+// The backward pass of one pixel, back to front. Holds the output gradients, the forward totals and
+// the running "behind" sum S = sum_{k after} c_k w_k.
+template <typename T> struct PixelGrad {
+    T g_feat[MAX_FEATURES];
+    T g_acc, g_depth, g_median, g_distortion;
+    T acc, m1, m2;         // forward totals A, M1, M2 (moments of m - m_shift)
+    T m_shift;             // the forward's shift of m (no gradient: the distortion does not depend on it)
+    T transmittance;       // T after the splat being visited (T_final at the start)
+    T behind;              // S
+    int32_t median_pos;
+};
+
+// dL/dalpha, dL/dz and dL/df (into g_f) of the composited splat at `pos` with (alpha, z, f).
+// Implements w_i = alpha_i T_i: dL/dw_i = c_i = gF·f_i + gA + gD z_i + gDist (m_i² A - 2 m_i M1 + M2),
+// dL/dalpha_i = T_i c_i - S / (1 - alpha_i), dL/dz_i = w_i gD + 2 w_i (m_i A - M1) gDist dm/dz (+ gMed).
+template <typename T>
+R2D_HD void composite_step_vjp(PixelGrad<T>& g, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far,
+                               T& g_alpha, T& g_z, T* g_f) {
+    const T one_minus = T(1) - alpha;
+    const T t_before = g.transmittance / one_minus;
+    const T w = alpha * t_before;
+    const T m = ndc_depth(z, near, far) - g.m_shift;
+    T c = g.g_acc + g.g_depth * z + g.g_distortion * (m * m * g.acc - T(2) * m * g.m1 + g.m2);
+#pragma unroll
+    for (int k = 0; k < MAX_FEATURES; ++k) {
+        if (k < nf) {
+            c += g.g_feat[k] * f[k];
+            g_f[k] = w * g.g_feat[k];
+        }
+    }
+    g_alpha = t_before * c - g.behind / one_minus;
+    g_z = w * g.g_depth + T(2) * w * (m * g.acc - g.m1) * g.g_distortion * ndc_depth_dz(z, near, far);
+    if (pos == g.median_pos) g_z += g.g_median;
+    g.behind += c * w;
+    g.transmittance = t_before;
+}
+
+}  // namespace r2d

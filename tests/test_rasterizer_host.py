@@ -1,0 +1,141 @@
+"""The compiled rasterizer math (csrc/rasterize_math.h, host build) against the PyTorch reference:
+every output and every gradient, surfels and 3D Gaussians, cameras inside and outside the cloud.
+The CUDA kernels run the same header functions (their own parity tests are marked `gpu`)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from rasterizer_cuda import rasterize_gaussians, rasterize_surfels
+from rasterizer_cuda.build import load
+from tests.test_rasterizer_reference import camera, random_scene
+
+SURFEL_OUTPUTS = ("rgb", "alpha", "normal", "depth_expected", "depth_median", "distortion")
+GAUSSIAN_OUTPUTS = ("rgb", "alpha", "normal", "depth_expected", "depth_median")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def host_build():
+    load("host")
+
+
+def _cameras(dtype):
+    """A camera in front of the cloud, one inside it (splats behind and around it), one looking
+    at it from the side with a non-square image that does not divide into tiles."""
+    views = []
+    viewmat, K, w, h = camera(f=40.0, w=37, h=29, dtype=dtype)
+    views.append((viewmat, K, w, h))
+    inside = torch.eye(4, dtype=dtype)
+    inside[2, 3] = -2.2  # camera at z = 2.2, amid the surfels (depth 1.5..3)
+    views.append((inside, K, w, h))
+    c, s = 0.6, 0.8
+    side = torch.tensor([[c, 0, -s, 1.5], [0, 1, 0, 0.1], [s, 0, c, 0.3], [0, 0, 0, 1]], dtype=dtype)
+    K2 = torch.tensor([[55.0, 0, 20.3], [0, 50.0, 17.1], [0, 0, 1]], dtype=dtype)
+    views.append((side, K2, 41, 33))
+    return views
+
+
+def _render_surfels(scene, view, backend, sh=False):
+    means, quats, scales, opac, colors = scene
+    viewmat, K, w, h = view
+    return rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
+                             sh_degree=(1 if sh else None), backend=backend)
+
+
+def _leaves(scene):
+    return [t.detach().clone().requires_grad_(True) for t in scene]
+
+
+def _loss(out, names, weights):
+    return sum((getattr(out, k) * weights[k]).sum() for k in names)
+
+
+def _compare(scene, view, render, names, dtype, out_tol, grad_tol):
+    g = torch.Generator().manual_seed(7)
+    ref_in, host_in = _leaves(scene), _leaves(scene)
+    ref, host = render(ref_in, view, "torch"), render(host_in, view, "host")
+    weights = {k: torch.randn(getattr(ref, k).shape, generator=g, dtype=dtype) for k in names}
+    for k in names:
+        a, b = getattr(ref, k), getattr(host, k)
+        assert torch.isfinite(b).all(), k
+        err = (a - b).norm() / a.norm().clamp_min(1e-30)
+        assert err < out_tol, f"{k}: relative error {float(err):.2e}"
+    assert torch.equal(ref.radii, host.radii)
+    _loss(ref, names, weights).backward()
+    _loss(host, names, weights).backward()
+    for name, a, b in zip(("means", "quats", "scales", "opacities", "colors"), ref_in, host_in):
+        err = (a.grad - b.grad).norm() / a.grad.norm().clamp_min(1e-30)
+        assert err < grad_tol, f"d/d{name}: relative error {float(err):.2e}"
+
+
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_host_surfels_equal_reference_float64(seed, view_index):
+    scene = random_scene(300, seed)
+    _compare(scene, _cameras(torch.float64)[view_index], _render_surfels, SURFEL_OUTPUTS, torch.float64, 1e-10, 1e-8)
+
+
+def test_host_surfels_float32_within_kernel_tolerance():
+    scene = random_scene(2000, 3, dtype=torch.float32)
+    _compare(scene, _cameras(torch.float32)[0], _render_surfels, SURFEL_OUTPUTS, torch.float32, 1e-4, 1e-3)
+
+
+def test_host_surfels_sh_colours_and_densification_gradient():
+    means, quats, scales, opac, _ = random_scene(200, 4)
+    sh = torch.randn(200, 4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 0.3
+    view = _cameras(torch.float64)[0]
+    grads = []
+    for backend in ("torch", "host"):
+        out = _render_surfels((means, quats, scales, opac, sh), view, backend, sh=True)
+        out.means2d.retain_grad()
+        (out.rgb.square().sum() + out.depth_expected.sum()).backward()
+        grads.append((out.rgb.detach(), out.means2d.grad))
+    torch.testing.assert_close(grads[0][0], grads[1][0], rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(grads[0][1], grads[1][1], rtol=1e-8, atol=1e-12)
+    assert grads[1][1].abs().sum() > 0
+
+
+def _render_gaussians(scene, view, backend):
+    means, quats, scales, opac, colors = scene
+    viewmat, K, w, h = view
+    return rasterize_gaussians(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0, backend=backend)
+
+
+def _gaussian_scene(n, seed, dtype=torch.float64):
+    means, quats, scales, opac, colors = random_scene(n, seed, dtype=dtype)
+    third = 0.002 + 0.01 * torch.rand(n, 1, dtype=dtype, generator=torch.Generator().manual_seed(seed))
+    return means, quats, torch.cat([scales, third], dim=1), opac, colors
+
+
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+def test_host_gaussians_equal_reference_float64(view_index):
+    scene = _gaussian_scene(300, 5)
+    _compare(scene, _cameras(torch.float64)[view_index], _render_gaussians, GAUSSIAN_OUTPUTS, torch.float64, 1e-10, 1e-8)
+
+
+def test_host_writes_every_pixel_and_is_deterministic():
+    from rasterizer_cuda.compiled import tile_rasterizer
+    from rasterizer_cuda.reference import rasterize as reference
+
+    means, quats, scales, opac, colors = random_scene(500, 6, dtype=torch.float32)
+    viewmat, K, w, h = _cameras(torch.float32)[2]
+    bg = torch.zeros(3)
+    poisoned = reference.render_surfels(means, quats, scales, opac, colors, None, viewmat, K, w, h, bg, 0.2, 100.0,
+                                        tile_rasterizer("host", poison=True))
+    again = reference.render_surfels(means, quats, scales, opac, colors, None, viewmat, K, w, h, bg, 0.2, 100.0,
+                                     tile_rasterizer("host"))
+    for k in SURFEL_OUTPUTS:
+        assert torch.isfinite(poisoned[k]).all(), k
+        assert torch.equal(poisoned[k], again[k]), k
+
+
+def test_backend_choice_errors():
+    means, quats, scales, opac, colors = random_scene(10, 0, dtype=torch.float32)
+    viewmat, K, w, h = camera(dtype=torch.float32)
+    with pytest.raises(ValueError, match="backend='cuda': expected float32 tensors on a CUDA device"):
+        rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="cuda")
+    with pytest.raises(ValueError, match="at most 13 colour channels"):
+        rasterize_surfels(means, quats, scales, opac, torch.rand(10, 14), viewmat, K, w, h, backend="host")
+    with pytest.raises(ValueError, match="backend: expected one of"):
+        rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="gpu")
