@@ -24,6 +24,7 @@ from sugar2d_method.cli.eval import views_errors
 
 CONFIGS = {
     "plain-2dgs": ["--pipeline.model.lambda-normal-prior", "0", "--pipeline.model.init-depth-samples", "False",
+                   "--pipeline.model.init-normals", "False",
                    "--pipeline.model.dbscan", "False", "--pipeline.datamanager.load-priors", "False"],
     "sugar2d-stage1": [],
 }

@@ -87,8 +87,12 @@ def load(kind: str, verbose: bool = False) -> ModuleType:
     if kind == "cuda":
         cpp_extension.CUDA_HOME = str(home)  # read at import time by torch
     started = time.time()
-    print(f"rasterizer_cuda: compiling the {kind} extension if needed (first use takes a few minutes; "
-          f"cache: {cpp_extension._get_build_directory(NAMES[kind], verbose=False)})", file=sys.stderr, flush=True)
+    build_dir = Path(cpp_extension._get_build_directory(NAMES[kind], verbose=False))
+    built = build_dir / f"{NAMES[kind]}.so"
+    fresh = built.is_file() and all(built.stat().st_mtime >= p.stat().st_mtime for p in CSRC.iterdir())
+    if not fresh:
+        print(f"rasterizer_cuda: compiling the {kind} extension (first use: about "
+              f"{'3 minutes' if kind == 'cuda' else '30 seconds'}) into {build_dir}", file=sys.stderr, flush=True)
     cflags = ["-O3"]  # torch adds the C++ standard it needs (C++20 from torch 2.12)
     try:
         if kind == "cuda":
@@ -102,7 +106,8 @@ def load(kind: str, verbose: bool = False) -> ModuleType:
                 extra_ldflags=["-fopenmp"], extra_include_paths=[str(CSRC)], with_cuda=False, verbose=verbose)
     except Exception as exc:  # compiler errors arrive as RuntimeError/CalledProcessError/OSError
         raise BuildError(f"rasterizer_cuda: building the {kind} extension failed: {exc}") from exc
-    print(f"rasterizer_cuda: {kind} extension ready ({time.time() - started:.0f} s)", file=sys.stderr, flush=True)
+    if not fresh:
+        print(f"rasterizer_cuda: {kind} extension ready ({time.time() - started:.0f} s)", file=sys.stderr, flush=True)
     _loaded[kind] = module
     return module
 

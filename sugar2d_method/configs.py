@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
 from nerfstudio.engine.optimizers import AdamOptimizerConfig
@@ -83,3 +85,40 @@ sugar2d_refine = MethodSpecification(
     description="2D-SuGaR stage 2 alone: refine a stage-1 mesh with one thin Gaussian per triangle "
                 "(--pipeline.model.stage1-run RUN).",
 )
+
+
+def _variant(method: str, description: str, stop_after_stage1: bool = False, load_priors: bool = True,
+             refine_strict_2d: bool = False, refine_strict_2d_regularizers: bool = False,
+             **model: object) -> MethodSpecification:
+    """An ablation of `sugar2d` by config switches only (paper Tables 2 and 3)."""
+    cfg = copy.deepcopy(sugar2d.config)
+    cfg.method_name = method
+    cfg.stop_after_stage1 = stop_after_stage1
+    cfg.refine_strict_2d = refine_strict_2d
+    cfg.refine_strict_2d_regularizers = refine_strict_2d_regularizers
+    cfg.pipeline.datamanager.load_priors = load_priors
+    for key, value in model.items():
+        setattr(cfg.pipeline.model, key, value)
+    return MethodSpecification(config=cfg, description=description)
+
+
+# Table 2, cumulative rows: plain 2DGS, + normal init, + normal prior, + depth init (with the DBSCAN
+# pruning of its floaters: the full stage 1), + refinement (= sugar2d).
+_STAGE1_OFF = {"init_depth_samples": False, "init_normals": False, "lambda_normal_prior": 0.0, "dbscan": False}
+sugar2d_2dgs = _variant("sugar2d-2dgs", "Table 2 baseline: plain 2DGS (no priors, no DBSCAN, no refinement), TSDF mesh.",
+                        stop_after_stage1=True, load_priors=False, **_STAGE1_OFF)
+sugar2d_ni = _variant("sugar2d-ni", "Table 2: 2DGS + normal init (SfM surfels oriented by the prior normals).",
+                      stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True})
+sugar2d_np = _variant("sugar2d-np", "Table 2: 2DGS + normal init + normal prior loss.",
+                      stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True, "lambda_normal_prior": 0.1})
+sugar2d_coarse = _variant("sugar2d-coarse", "Table 2: full stage 1 (+ depth init, DBSCAN pruning), its TSDF mesh, no refinement.",
+                          stop_after_stage1=True)
+# Table 3: refinement variants (relaxed 3D is sugar2d itself)
+sugar2d_strict2d = _variant("sugar2d-strict2d", "Table 3: refinement with strict 2D surfels on the triangles.",
+                            refine_strict_2d=True)
+sugar2d_strict2d_reg = _variant("sugar2d-strict2d-reg",
+                                "Table 3: refinement with strict 2D surfels plus the 2DGS depth-normal/distortion terms.",
+                                refine_strict_2d=True, refine_strict_2d_regularizers=True)
+
+ABLATIONS = ("sugar2d-2dgs", "sugar2d-ni", "sugar2d-np", "sugar2d-coarse", "sugar2d")  # Table 2 rows, in order
+REFINEMENTS = ("sugar2d", "sugar2d-strict2d", "sugar2d-strict2d-reg")  # Table 3 rows

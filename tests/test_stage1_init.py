@@ -62,14 +62,30 @@ def test_cap_keeps_sfm_points_and_fills_with_depth_samples():
                       use_normals=True)
     assert len(init.means) == 2000  # min(2000, 1000 x 3)
     np.testing.assert_array_equal(init.means[:500], sfm)
-    assert np.isnan(init.normals[:500]).all() and np.isfinite(init.normals[500:]).all()
+    assert np.isfinite(init.normals[500:]).all()  # SfM rows: oriented only where a view sees them
     init = prior_init(views, sfm, np.full((500, 3), 0.5), per_image=100, max_points=75000, use_depth=True,
                       use_normals=False)
     assert len(init.means) == 300  # min(75000, 100 x 3): SfM 500 alone exceed it
     assert init.normals is None
     init = prior_init(views, sfm, np.full((500, 3), 0.5), per_image=1000, max_points=75000, use_depth=False,
-                      use_normals=True)
+                      use_normals=False)
     assert len(init.means) == 500 and init.normals is None
+
+
+def test_sfm_points_are_oriented_by_the_views_that_see_them():
+    """Normal init without depth samples (Table 2's "+ normal init"): SfM points on the prior surface
+    get its world normal; points off it (not what any view sees there) or outside every view get none."""
+    views = [_view(seed=i) for i in range(2)]
+    rows, cols = np.array([10, 30, 50]), np.array([5, 40, 70])
+    on_surface, world_n = backproject(views[0], rows, cols)
+    behind = on_surface + 0.5 * (on_surface - views[0].c2w[:3, 3])  # occluded: 50 % deeper than the prior
+    far_away = np.array([[100.0, 100.0, 100.0]])
+    sfm = np.concatenate([on_surface, behind, far_away])
+    init = prior_init(views, sfm, np.full((len(sfm), 3), 0.5), per_image=1000, max_points=75000,
+                      use_depth=False, use_normals=True)
+    assert len(init.means) == len(sfm)
+    np.testing.assert_allclose(init.normals[:3], world_n / np.linalg.norm(world_n, axis=1, keepdims=True), atol=0.05)
+    assert np.isnan(init.normals[3:]).all()
 
 
 def test_samples_lie_on_the_prior_surface_with_the_image_colour():

@@ -34,7 +34,7 @@ def _model(seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     xyz = torch.randn(150, 3, generator=g) * 0.5
     rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
-    cfg = Sugar2DModelConfig(init_depth_samples=False, lambda_normal_prior=0.0, dbscan=True)
+    cfg = Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0, dbscan=True)
     return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata={},
                      seed_points=(xyz, rgb))
 
@@ -145,5 +145,5 @@ def test_priors_required_unless_turned_off():
         Sugar2DModelConfig().setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
                                    metadata={}, seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
     with pytest.raises(ValueError, match="fewer than 4"):
-        Sugar2DModelConfig(init_depth_samples=False, lambda_normal_prior=0.0).setup(
+        Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0).setup(
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})

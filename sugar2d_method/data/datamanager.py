@@ -60,8 +60,10 @@ class Sugar2DDataManagerConfig(FullImageDatamanagerConfig):
     priors_dir: Optional[Path] = None  # folder with depth/ and normal/; default <data>/priors
     prior_model: Optional[Path] = None  # Metric3D ONNX file: writes missing priors first (else $SUGAR2D_METRIC3D_ONNX)
 
+
 PLAIN_2DGS_FLAGS = ("--pipeline.datamanager.load-priors False --pipeline.model.lambda-normal-prior 0 "
-                    "--pipeline.model.init-depth-samples False")
+                    "--pipeline.model.init-depth-samples False --pipeline.model.init-normals False "
+                    "(or the method sugar2d-2dgs)")
 
 
 class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):

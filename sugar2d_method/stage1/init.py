@@ -6,7 +6,10 @@ which puts exactly 50% of the samples in the central box of half the width and h
 Draws on pixels without a valid prior depth (or outside the object mask) are redrawn as well, up to
 `MAX_DRAW_ROUNDS` rounds. Samples are back-projected with the (scale-corrected) prior depth, get the
 image colour and, with `use_normals`, a rotation whose third axis is the prior normal (tangents
-arbitrary but orthonormal). The total is capped at min(max_points, per_image × N_images): all SfM
+arbitrary but orthonormal). With `use_normals`, SfM points are oriented too (`orient_points`): the
+mean of the prior normals of the views that see them (projection on a valid prior pixel whose depth
+agrees within `VISIBLE_DEPTH_TOL`), so normal init works with or without depth samples (the paper's
+Table 2 adds them one at a time). The total is capped at min(max_points, per_image × N_images): all SfM
 points are kept (a random subset if they alone exceed the cap) and the depth samples fill the rest.
 """
 
@@ -23,6 +26,7 @@ from sugar2d_method.data.datamanager import PriorView
 
 CENTRE_SIGMA = 0.25602546608510435  # solves (erf(1/(4σ√2)) / erf(1/(2σ√2)))² = 1/2
 MAX_DRAW_ROUNDS = 20
+VISIBLE_DEPTH_TOL = 0.05  # relative: an SfM point is seen by a view where the prior depth agrees this well
 
 
 @dataclass
@@ -66,14 +70,44 @@ def backproject(view: PriorView, rows: np.ndarray, cols: np.ndarray) -> tuple[np
     return world, normals
 
 
+def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
+    """World normals [N,3] of points from the prior normals of the views that see them (mean of the
+    unit normals, camera-facing in each view); NaN rows where no view sees a point."""
+    total = np.zeros((len(points), 3))
+    for view in views:
+        h, w = view.depth.shape
+        w2c = np.linalg.inv(view.c2w)
+        cam = points @ w2c[:3, :3].T + w2c[:3, 3]
+        z = cam[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pix = cam @ view.K.T
+            u, v = pix[:, 0] / pix[:, 2], pix[:, 1] / pix[:, 2]
+        ok = (z > 0) & np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        idx = np.nonzero(ok)[0]
+        c, r = u[idx].astype(np.int64), v[idx].astype(np.int64)
+        d = view.depth[r, c]
+        seen = (d > 0) & (np.abs(d - z[idx]) <= VISIBLE_DEPTH_TOL * z[idx])
+        if view.mask is not None:
+            seen &= view.mask[r, c]
+        idx, r, c = idx[seen], r[seen], c[seen]
+        n = view.normal[r, c].astype(np.float64)
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        good = norm[:, 0] > 0.5
+        total[idx[good]] += (n[good] / norm[good]) @ view.c2w[:3, :3].T
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    return np.where(length > 1e-6, total / np.maximum(length, 1e-12), np.nan)
+
+
 def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0) -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring."""
     rng = np.random.default_rng(seed)
     sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
     sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
-    if not use_depth or not views:
+    if not views:
         return InitPoints(sfm_xyz, sfm_rgb, None)
+    if not use_depth:
+        return InitPoints(sfm_xyz, sfm_rgb, orient_points(sfm_xyz, views) if use_normals else None)
     cap = min(max_points, per_image * len(views))
     xyz, rgb, nrm = [], [], []
     for view in views:
@@ -89,14 +123,14 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
     xyz, rgb, nrm = np.concatenate(xyz), np.concatenate(rgb), np.concatenate(nrm)
     if len(sfm_xyz) >= cap:
         keep = rng.choice(len(sfm_xyz), cap, replace=False)
-        return InitPoints(sfm_xyz[keep], sfm_rgb[keep], None)
+        return InitPoints(sfm_xyz[keep], sfm_rgb[keep], orient_points(sfm_xyz[keep], views) if use_normals else None)
     room = cap - len(sfm_xyz)
     if len(xyz) > room:
         keep = rng.choice(len(xyz), room, replace=False)
         xyz, rgb, nrm = xyz[keep], rgb[keep], nrm[keep]
     norm = np.linalg.norm(nrm, axis=1, keepdims=True)
     nrm = np.where(norm > 0.5, nrm / np.maximum(norm, 1e-12), np.nan)
-    normals = np.concatenate([np.full((len(sfm_xyz), 3), np.nan), nrm]) if use_normals else None
+    normals = np.concatenate([orient_points(sfm_xyz, views), nrm]) if use_normals else None
     return InitPoints(np.concatenate([sfm_xyz, xyz]), np.concatenate([sfm_rgb, rgb]), normals)
 
 

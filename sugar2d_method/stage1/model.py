@@ -146,13 +146,14 @@ class Sugar2DModel(Model):
 
     def _initial_points(self) -> InitPoints:
         metadata = self.kwargs.get("metadata", {}) or {}
-        needs_priors = self.config.init_depth_samples or self.config.lambda_normal_prior > 0
+        uses_views = self.config.init_depth_samples or self.config.init_normals
+        needs_priors = uses_views or self.config.lambda_normal_prior > 0
         if needs_priors and "prior_views" not in metadata:
-            raise ValueError("pipeline.model: init_depth_samples / lambda_normal_prior need prior maps, but the "
-                             "datamanager serves none (pipeline.datamanager.load_priors is off)")
+            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior need prior maps, "
+                             "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
         xyz, rgb = self._sfm()
         provider = metadata.get("prior_views")
-        views = provider() if (self.config.init_depth_samples and provider is not None) else []
+        views = provider() if (uses_views and provider is not None) else []
         init = prior_init(views, xyz, rgb, self.config.init_pixels_per_image, self.config.init_max_points,
                           use_depth=self.config.init_depth_samples, use_normals=self.config.init_normals,
                           seed=self.config.seed)

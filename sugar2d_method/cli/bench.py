@@ -1,0 +1,67 @@
+"""`sugar2d-bench --scenes A B --methods sugar2d sugar2d-2dgs ... --output OUT`: train, export,
+evaluate and report every method on every scene (see sugar2d_method/bench/runner.py)."""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import tyro
+
+from sugar2d_method.cli.common import run_cli
+
+
+@dataclass
+class BenchArgs:
+    """Run methods on scenes (finished runs are skipped) and write OUT/report.md with plots."""
+
+    scenes: List[Path]  # nerfstudio-data scenes (sugar2d-synth: with gt_mesh.ply) or DTU scans (scan<N>)
+    methods: List[str] = field(default_factory=lambda: ["sugar2d-2dgs", "sugar2d-ni", "sugar2d-np", "sugar2d-coarse",
+                                                        "sugar2d"])  # paper Table 2 rows
+    output: Path = Path("outputs/bench")
+    max_num_iterations: Optional[int] = None  # per method (sugar2d: stage 1); default: each method's own
+    refine_iterations: Optional[int] = None  # sugar2d stage 2 (default 8k)
+    res_scale: float = 1.0  # camera-res-scale-factor for training
+    dtu_root: Optional[Path] = None  # DTU GT folder (ObsMask/, Points/stl/) for DTU scans
+    prior_model: Optional[Path] = None  # Metric3D ONNX for scenes without priors
+    extra_args: List[str] = field(default_factory=list)  # appended to every ns-train call
+    normals: bool = True  # render the normal-map comparison
+
+
+def entrypoint() -> None:
+    def main() -> None:
+        from sugar2d_method.bench.report import render_normals, write_report
+        from sugar2d_method.bench.runner import BenchSettings, run_one, scene_kind
+
+        a = tyro.cli(BenchArgs)
+        for scene in a.scenes:
+            if not scene.is_dir():
+                raise ValueError(f"--scenes: {scene} is not a folder")
+            scene_kind(scene)
+        if len({s.name for s in a.scenes}) != len(a.scenes):
+            raise ValueError("--scenes: scene folder names must be unique (runs are stored by name)")
+        settings = BenchSettings(a.output, a.max_num_iterations, a.refine_iterations, a.res_scale, a.dtu_root,
+                                 a.prior_model, list(a.extra_args))
+        results, normals = [], {}
+        for scene in a.scenes:
+            for method in a.methods:
+                r = run_one(scene, method, settings)
+                results.append(r)
+                if a.normals:
+                    image = render_normals(Path(r["config"]))
+                    if image is not None:
+                        normals.setdefault(scene.name, {})[method] = image
+        header = (f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.processor() or platform.machine()}), "
+                  f"iterations {a.max_num_iterations or 'method default'}, refinement {a.refine_iterations or 'default'}, "
+                  f"resolution scale {a.res_scale}.")
+        path = write_report(results, a.methods, [s.name for s in a.scenes], a.output, header, normals)
+        print(f"wrote {path}")
+
+    run_cli("sugar2d-bench", main)
+
+
+if __name__ == "__main__":
+    entrypoint()
