@@ -26,6 +26,7 @@ class Sugar2DTrainerConfig(TrainerConfig):
     _target: Type = field(default_factory=lambda: Sugar2DTrainer)
     stop_after_stage1: bool = False  # stop after the stage-1 mesh (no refinement)
     refine_iterations: int = 8000  # paper §2.2: 8k refinement iterations
+    refine_target_faces: int = 0  # decimate the stage-1 mesh to this many faces before stage 2 (0 = keep it)
     refine_strict_2d: bool = False  # Table 3: stage 2 with strict 2D surfels instead of thin 3D Gaussians
     refine_strict_2d_regularizers: bool = False  # Table 3: strict 2D plus the 2DGS regularisers
 
@@ -66,6 +67,7 @@ def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
     cfg.pipeline.model.stage1_run = run
     cfg.machine, cfg.vis, cfg.viewer = stage1.machine, stage1.vis, stage1.viewer
     cfg.max_num_iterations = stage1.refine_iterations
+    cfg.pipeline.model.target_faces = stage1.refine_target_faces
     cfg.pipeline.model.strict_2d = stage1.refine_strict_2d
     cfg.pipeline.model.strict_2d_regularizers = stage1.refine_strict_2d_regularizers
     return cfg

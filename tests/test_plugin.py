@@ -32,6 +32,35 @@ def test_ns_train_lists_sugar2d():
     assert out.returncode == 0, out.stderr
     line = next(l for l in out.stdout.splitlines() if "sugar2d" in l)
     assert "2D-SuGaR" in line or "2D-SuGaR" in out.stdout
+    from sugar2d_method.configs import ABLATIONS, REFINEMENTS
+
+    for name in (*ABLATIONS, *REFINEMENTS, "sugar2d-refine"):
+        assert name in out.stdout
+
+
+def test_ablation_methods_differ_only_by_their_switches():
+    """Table 2 rows add one component each; Table 3 rows change only the stage-2 renderer; stage 2
+    receives the trainer's refinement settings."""
+    from sugar2d_method import configs
+    from sugar2d_method.trainer import refine_config_for
+
+    eps = {ep.name: ep.load().config for ep in entry_points(group="nerfstudio.method_configs")}
+    rows = [eps[n] for n in configs.ABLATIONS]
+    flags = [(c.pipeline.datamanager.load_priors, c.pipeline.model.init_normals, c.pipeline.model.lambda_normal_prior > 0,
+              c.pipeline.model.init_depth_samples, c.pipeline.model.dbscan, not c.stop_after_stage1) for c in rows]
+    assert flags == [(False, False, False, False, False, False), (True, True, False, False, False, False),
+                     (True, True, True, False, False, False), (True, True, True, True, True, False),
+                     (True, True, True, True, True, True)]
+    for c, name in zip(rows, configs.ABLATIONS):
+        assert c.method_name == name
+    full = eps["sugar2d"]
+    for name, strict, reg in (("sugar2d", False, False), ("sugar2d-strict2d", True, False), ("sugar2d-strict2d-reg", True, True)):
+        cfg = eps[name]
+        assert cfg.pipeline.model == full.pipeline.model and not cfg.stop_after_stage1
+        cfg.refine_target_faces, cfg.refine_iterations = 1234, 56
+        stage2 = refine_config_for(cfg)
+        assert (stage2.pipeline.model.strict_2d, stage2.pipeline.model.strict_2d_regularizers) == (strict, reg)
+        assert stage2.pipeline.model.target_faces == 1234 and stage2.max_num_iterations == 56
 
 
 def test_ns_train_sugar2d_help_prints_config():

@@ -37,6 +37,8 @@ class BenchSettings:
     dtu_root: Optional[Path] = None  # DTU ground truth (ObsMask/, Points/stl/) for DTU scans
     prior_model: Optional[Path] = None  # Metric3D ONNX for scenes without priors
     extra_args: List[str] = field(default_factory=list)  # appended to every ns-train call
+    refine_target_faces: int = 0  # sugar2d stage 2: decimation target (0 = the stage-1 mesh as is)
+    dataparser_args: List[str] = field(default_factory=list)  # after the dataparser subcommand
 
 
 def scene_kind(scene: Path) -> str:
@@ -96,9 +98,11 @@ def train_command(scene: Path, method: str, settings: BenchSettings) -> List[str
     if method.startswith("sugar2d"):
         if settings.refine_iterations:
             cmd += ["--refine-iterations", str(settings.refine_iterations)]
+        if settings.refine_target_faces:
+            cmd += ["--refine-target-faces", str(settings.refine_target_faces)]
         if settings.prior_model:
             cmd += ["--pipeline.datamanager.prior-model", str(settings.prior_model)]
-    return cmd + list(settings.extra_args) + dataparser_args(scene)
+    return cmd + list(settings.extra_args) + dataparser_args(scene) + list(settings.dataparser_args)
 
 
 def final_config(run: Path, method: str) -> Path:

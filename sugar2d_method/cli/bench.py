@@ -4,6 +4,7 @@ evaluate and report every method on every scene (see sugar2d_method/bench/runner
 from __future__ import annotations
 
 import platform
+import shlex
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,7 +28,9 @@ class BenchArgs:
     res_scale: float = 1.0  # camera-res-scale-factor for training
     dtu_root: Optional[Path] = None  # DTU GT folder (ObsMask/, Points/stl/) for DTU scans
     prior_model: Optional[Path] = None  # Metric3D ONNX for scenes without priors
-    extra_args: List[str] = field(default_factory=list)  # appended to every ns-train call
+    refine_target_faces: int = 0  # sugar2d stage 2: decimate the stage-1 mesh to this many faces (0 = keep)
+    extra_args: str = ""  # appended to every ns-train call (one string, split like a shell: "--a 1 --b 2")
+    dataparser_args: str = ""  # after the dataparser subcommand of every ns-train call (e.g. "--eval-mode all")
     normals: bool = True  # render the normal-map comparison
 
 
@@ -44,7 +47,8 @@ def entrypoint() -> None:
         if len({s.name for s in a.scenes}) != len(a.scenes):
             raise ValueError("--scenes: scene folder names must be unique (runs are stored by name)")
         settings = BenchSettings(a.output, a.max_num_iterations, a.refine_iterations, a.res_scale, a.dtu_root,
-                                 a.prior_model, list(a.extra_args))
+                                 a.prior_model, shlex.split(a.extra_args), a.refine_target_faces,
+                                 shlex.split(a.dataparser_args))
         results, normals = [], {}
         for scene in a.scenes:
             for method in a.methods:
@@ -55,7 +59,8 @@ def entrypoint() -> None:
                     if image is not None:
                         normals.setdefault(scene.name, {})[method] = image
         header = (f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.processor() or platform.machine()}), "
-                  f"iterations {a.max_num_iterations or 'method default'}, refinement {a.refine_iterations or 'default'}, "
+                  f"iterations {a.max_num_iterations or 'method default'}, refinement {a.refine_iterations or 'default'}"
+                  f"{f' on {a.refine_target_faces} faces' if a.refine_target_faces else ''}, "
                   f"resolution scale {a.res_scale}.")
         path = write_report(results, a.methods, [s.name for s in a.scenes], a.output, header, normals)
         print(f"wrote {path}")
