@@ -1,6 +1,7 @@
 """The two-stage run of `ns-train sugar2d`: stage 1, its mesh, then the refinement (stage 2).
 
 Stage 1 is nerfstudio's Trainer unchanged; its AFTER_TRAIN callback writes RUN/stage1_mesh.ply.
+RUN/stage_times.json records the wall time of stage-1 training, the stage-1 mesh and stage 2.
 Then, unless `stop_after_stage1`, a second, fresh Trainer runs the `sugar2d-refine` method
 (its own config.yml, checkpoints and tensorboard events) in RUN/stage2/sugar2d-refine/, reading the
 stage-1 mesh from RUN. Building stage 2 fresh (not resuming stage 1's optimizers) keeps clear of
@@ -11,6 +12,9 @@ nerfstudio 1.1.5's stale-optimizer resume path. To resume an interrupted stage 2
 from __future__ import annotations
 
 import copy
+import json
+import os
+import time
 from dataclasses import dataclass, field
 from typing import Type
 
@@ -37,7 +41,12 @@ class Sugar2DTrainer(Trainer):
     config: Sugar2DTrainerConfig
 
     def train(self) -> None:
-        super().train()
+        started = time.time()
+        super().train()  # ends with the AFTER_TRAIN callbacks, among them the stage-1 mesh
+        times = {"stage1_s": time.time() - started, "stage1_mesh_s": getattr(self.pipeline.model, "mesh_seconds", None)}
+        if times["stage1_mesh_s"] is not None:
+            times["stage1_train_s"] = times["stage1_s"] - times["stage1_mesh_s"]
+        self._write_times(times)
         if self.config.stop_after_stage1:
             return
         if not (self.base_dir / "stage1_mesh.ply").is_file():
@@ -47,9 +56,18 @@ class Sugar2DTrainer(Trainer):
         stage2.save_config()
         for buffer in (writer.EVENT_WRITERS, writer.EVENT_STORAGE):
             buffer.clear()  # stage 1's writers would receive stage 2's scalars
+        started = time.time()
         trainer = stage2.setup(local_rank=self.local_rank, world_size=self.world_size)
         trainer.setup()
         trainer.train()
+        times["stage2_s"] = time.time() - started
+        self._write_times(times)
+
+    def _write_times(self, times: dict) -> None:
+        path = self.base_dir / "stage_times.json"
+        tmp = path.with_name(".stage_times.json.tmp")
+        tmp.write_text(json.dumps({k: (round(v, 2) if v is not None else None) for k, v in times.items()}, indent=1))
+        os.replace(tmp, path)
 
 
 def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:

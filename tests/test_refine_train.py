@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import sys
 from pathlib import Path
 
@@ -25,6 +27,8 @@ def test_two_stages_in_one_command_and_stage2_alone(tmp_path):
     stage2 = run_dir / "stage2" / "sugar2d-refine"
     assert (run_dir / "stage1_mesh.ply").is_file() and (stage2 / "config.yml").is_file()
     assert (stage2 / "nerfstudio_models" / "step-000000011.ckpt").is_file()
+    times = json.loads((run_dir / "stage_times.json").read_text())
+    assert 0 < times["stage1_mesh_s"] < times["stage1_s"] and times["stage1_train_s"] > 0 and times["stage2_s"] > 0
     refined = o3d.io.read_triangle_mesh(str(stage2 / "refined_mesh.ply"))
     coarse = o3d.io.read_triangle_mesh(str(run_dir / "stage1_mesh.ply"))
     assert 0.99 * len(coarse.triangles) <= len(refined.triangles) <= len(coarse.triangles)  # same faces (less degenerate ones)

@@ -12,6 +12,7 @@ so the optimizers keep pointing at the live tensors and then load their own stat
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field, replace
 from typing import Dict, List, Optional, Tuple, Type
 
@@ -250,6 +251,7 @@ class Sugar2DModel(Model):
     def write_mesh(self, pipeline, run_dir, step: int) -> None:
         """Paper §2.2 at the end of stage 1: TSDF mesh of the training views -> RUN/stage1_mesh.ply."""
         outputs = pipeline.datamanager.train_dataparser_outputs
+        started = time.time()
         try:
             mesh, settings = mesh_from_pipeline(pipeline, self.config.mesh)
         except ValueError as exc:
@@ -258,6 +260,7 @@ class Sugar2DModel(Model):
         mesh = mesh_to_original_frame(mesh, outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale))
         path = run_dir / "stage1_mesh.ply"
         write_mesh(mesh, path)
+        self.mesh_seconds = time.time() - started  # read by the two-stage trainer (RUN/stage_times.json)
         CONSOLE.log(f"step {step}: stage-1 mesh ({len(mesh.triangles)} triangles, voxel {settings.voxel_size:.4g} in "
                     f"nerfstudio units) written to {path} in the data's original frame")
 
