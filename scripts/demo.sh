@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job on the bundled default scene (called by `./run.sh demo` inside the project venv).
-# Without a GPU the run is CPU-sized (ITERATIONS, default 1000, at half resolution, ~12 min on
+# Without a GPU the run is CPU-sized (ITERATIONS, default 1000, at half resolution, ~7 min on
 # 2 cores); with CUDA it is the paper's 30k iterations at full resolution.
 set -euo pipefail
 SCENE=${SCENE:-demo/bunny}
