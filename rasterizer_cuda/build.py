@@ -45,7 +45,7 @@ def find_cuda_home() -> Optional[Path]:
     path = Path(nvcc).resolve()
     for _ in range(3):  # a wrapper script naming the real nvcc (exec /usr/local/cuda-13.0/bin/nvcc "$@")
         root = path.parent.parent
-        if (root / "lib64" / "libcudart.so").exists() or (root / "lib" / "x64").exists():
+        if (root / "lib64" / "libcudart.so").exists():
             return root
         try:
             text = path.read_text(errors="ignore")[:4096]

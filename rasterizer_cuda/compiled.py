@@ -17,7 +17,7 @@ from torch import Tensor
 from .build import load
 
 KINDS = {"surfel": 0, "gaussian": 1}
-MAX_FEATURES = 16  # csrc/rasterize_math.h: colour channels + 3 normal
+MAX_FEATURES = 16  # csrc/rasterize_math.h: colour channels + 3 normal (api.py checks, the extension asserts)
 CUDA_TILE = 16
 HOST_TILE = 8  # fewer wasted splat-pixel pairs per tile on a CPU than 16
 
@@ -54,9 +54,6 @@ def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[T
     def rasterize_tiles(center: Tensor, opacities: Tensor, pair_params: Tensor, feats: Tensor, box: Tensor,
                         visible: Tensor, depth: Tensor, kind: str, width: int, height: int, near: float,
                         far: float) -> tuple[Tensor, Tensor]:
-        if feats.shape[1] > MAX_FEATURES:
-            raise ValueError(f"colors: the compiled backends take at most {MAX_FEATURES - 3} colour channels, got "
-                             f"{feats.shape[1] - 3}; use backend='torch'")
         return _RasterizeTiles.apply(module, KINDS[kind], tile_size, poison, center, opacities, pair_params, feats,
                                      box.double(), visible, depth, width, height, float(near), float(far))
 

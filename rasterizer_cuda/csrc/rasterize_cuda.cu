@@ -63,6 +63,27 @@ __global__ void tile_ranges_kernel(int64_t p, const uint64_t* __restrict__ keys,
 
 template <Kind K> constexpr int params_of() { return K == Kind::Surfel ? SURFEL_PARAMS : GAUSSIAN_PARAMS; }
 
+// One batch of splats in shared memory (what every thread of a tile reads per splat).
+template <int Q> struct SplatBatch {
+    int32_t id[BLOCK];
+    float center[BLOCK][2];
+    float opacity[BLOCK];
+    float cutoff[BLOCK];
+    float params[BLOCK][Q];
+    float feats[BLOCK][MAX_FEATURES];
+
+    __device__ void load(int slot, int32_t i, const float* __restrict__ center_g, const float* __restrict__ opacity_g,
+                         const float* __restrict__ params_g, const float* __restrict__ feats_g, int nf) {
+        id[slot] = i;
+        center[slot][0] = center_g[2 * i];
+        center[slot][1] = center_g[2 * i + 1];
+        opacity[slot] = opacity_g[i];
+        cutoff[slot] = opacity_cutoff_sq(opacity_g[i]);
+        for (int c = 0; c < Q; ++c) params[slot][c] = params_g[int64_t(Q) * i + c];
+        for (int c = 0; c < MAX_FEATURES; ++c) feats[slot][c] = c < nf ? feats_g[int64_t(nf) * i + c] : 0.f;
+    }
+};
+
 // composite.composite over one tile: one thread per pixel, splats streamed through shared memory.
 template <Kind K>
 __global__ void __launch_bounds__(BLOCK)
@@ -72,11 +93,7 @@ forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ r
                float* __restrict__ image, float* __restrict__ aux, int32_t* __restrict__ last,
                int32_t* __restrict__ median_pos) {
     constexpr int Q = params_of<K>();
-    __shared__ float s_center[BLOCK][2];
-    __shared__ float s_opacity[BLOCK];
-    __shared__ float s_cutoff[BLOCK];
-    __shared__ float s_params[BLOCK][Q];
-    __shared__ float s_feats[BLOCK][MAX_FEATURES];
+    __shared__ SplatBatch<Q> b;
     const int tile = blockIdx.x;
     const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
     const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
@@ -88,38 +105,21 @@ forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ r
     for (int batch = start; batch < end; batch += BLOCK) {
         if (__syncthreads_and(s.done)) break;
         const int k = batch + int(threadIdx.x);
-        if (k < end) {
-            const int32_t i = sorted[k];
-            s_center[threadIdx.x][0] = center[2 * i];
-            s_center[threadIdx.x][1] = center[2 * i + 1];
-            s_opacity[threadIdx.x] = opacity[i];
-            s_cutoff[threadIdx.x] = opacity_cutoff_sq(opacity[i]);
-            for (int c = 0; c < Q; ++c) s_params[threadIdx.x][c] = params[int64_t(Q) * i + c];
-            for (int c = 0; c < MAX_FEATURES; ++c) s_feats[threadIdx.x][c] = c < nf ? feats[int64_t(nf) * i + c] : 0.f;
-        }
+        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
         __syncthreads();
         const int count = min(BLOCK, end - batch);
         for (int j = 0; j < count && !s.done; ++j) {
-            const float dx = pix_x - s_center[j][0], dy = pix_y - s_center[j][1];
+            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
             float rho, z, raw;
             bool use3d, clamped;
-            rho_depth<K>(s_params[j], dx, dy, rho, z, use3d);
-            const float alpha = splat_alpha(rho, z, s_opacity[j], s_cutoff[j], near, raw, clamped);
-            composite_step(s, alpha, z, s_feats[j], nf, batch + j, near, far);
+            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+            const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+            composite_step(s, alpha, z, b.feats[j], nf, batch + j, near, far);
         }
     }
     if (!inside) return;
     const int64_t pix = int64_t(y) * width + x;
-    float* out = image + pix * (nf + 4);
-    for (int c = 0; c < nf; ++c) out[c] = s.feat[c];
-    out[nf] = s.acc;
-    out[nf + 1] = s.depth_sum;
-    out[nf + 2] = s.median;
-    out[nf + 3] = s.distortion;
-    aux[4 * pix] = s.transmittance;
-    aux[4 * pix + 1] = s.m1;
-    aux[4 * pix + 2] = s.m2;
-    aux[4 * pix + 3] = s.m_shift;
+    pixel_write(s, nf, image + pix * (nf + 4), aux + AUX_CHANNELS * pix);
     last[pix] = s.last;
     median_pos[pix] = s.median_pos;
 }
@@ -141,12 +141,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
                 float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
                 float* __restrict__ g_feats) {
     constexpr int Q = params_of<K>();
-    __shared__ int32_t s_id[BLOCK];
-    __shared__ float s_center[BLOCK][2];
-    __shared__ float s_opacity[BLOCK];
-    __shared__ float s_cutoff[BLOCK];
-    __shared__ float s_params[BLOCK][Q];
-    __shared__ float s_feats[BLOCK][MAX_FEATURES];
+    __shared__ SplatBatch<Q> b;
     __shared__ int32_t s_block_last;
     const int tile = blockIdx.x;
     const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
@@ -160,19 +155,8 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     int32_t my_last = -1;
     if (inside) {
         const int64_t pix = int64_t(y) * width + x;
-        const float* gi = grad_image + pix * (nf + 4);
-        for (int c = 0; c < MAX_FEATURES; ++c) g.g_feat[c] = c < nf ? gi[c] : 0.f;
-        g.g_acc = gi[nf];
-        g.g_depth = gi[nf + 1];
-        g.g_median = gi[nf + 2];
-        g.g_distortion = gi[nf + 3];
-        g.acc = image[pix * (nf + 4) + nf];
-        g.transmittance = aux[4 * pix];
-        g.m1 = aux[4 * pix + 1];
-        g.m2 = aux[4 * pix + 2];
-        g.m_shift = aux[4 * pix + 3];
-        g.behind = 0.f;
-        g.median_pos = median_pos[pix];
+        pixel_grad_init(g, grad_image + pix * (nf + 4), image + pix * (nf + 4), aux + AUX_CHANNELS * pix, nf,
+                        median_pos[pix]);
         my_last = last[pix];
     }
     if (threadIdx.x == 0) s_block_last = -1;
@@ -185,16 +169,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
         const int batch_start = max(start, batch_end - BLOCK);
         __syncthreads();
         const int k_load = batch_start + int(threadIdx.x);
-        if (k_load < batch_end) {
-            const int32_t i = sorted[k_load];
-            s_id[threadIdx.x] = i;
-            s_center[threadIdx.x][0] = center[2 * i];
-            s_center[threadIdx.x][1] = center[2 * i + 1];
-            s_opacity[threadIdx.x] = opacity[i];
-            s_cutoff[threadIdx.x] = opacity_cutoff_sq(opacity[i]);
-            for (int c = 0; c < Q; ++c) s_params[threadIdx.x][c] = params[int64_t(Q) * i + c];
-            for (int c = 0; c < MAX_FEATURES; ++c) s_feats[threadIdx.x][c] = c < nf ? feats[int64_t(nf) * i + c] : 0.f;
-        }
+        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
         __syncthreads();
         for (int k = batch_end - 1; k >= batch_start; --k) {
             const int j = k - batch_start;
@@ -203,17 +178,17 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
             for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
             bool active = inside && k <= my_last;
             if (active) {
-                const float dx = pix_x - s_center[j][0], dy = pix_y - s_center[j][1];
+                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
                 float rho, z, raw;
                 bool use3d, clamped;
-                rho_depth<K>(s_params[j], dx, dy, rho, z, use3d);
-                const float alpha = splat_alpha(rho, z, s_opacity[j], s_cutoff[j], near, raw, clamped);
+                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
                 active = alpha > 0.f;
                 if (active) {
                     float g_alpha, g_z, g_rho;
-                    composite_step_vjp(g, alpha, z, s_feats[j], nf, k, near, far, g_alpha, g_z, gf);
-                    splat_alpha_vjp(rho, raw, s_opacity[j], clamped, g_alpha, g_o, g_rho);
-                    rho_depth_vjp<K>(s_params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
+                    composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, g_alpha, g_z, gf);
+                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
+                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
                 }
             }
             if (!__any_sync(0xffffffffu, active)) continue;
@@ -224,7 +199,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
             for (int c = 0; c < MAX_FEATURES; ++c)
                 if (c < nf) gf[c] = warp_sum(gf[c]);
             if (lane == 0) {
-                const int32_t i = s_id[j];
+                const int32_t i = b.id[j];
                 atomicAdd(g_center + 2 * i, -g_dx);
                 atomicAdd(g_center + 2 * i + 1, -g_dy);
                 atomicAdd(g_opacity + i, g_o);
@@ -323,7 +298,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         R2D_LAUNCH_CHECK();
     }
     auto image = torch::empty({height, width, nf + 4}, feats.options());
-    auto aux = torch::empty({height, width, 4}, feats.options());
+    auto aux = torch::empty({height, width, AUX_CHANNELS}, feats.options());
     auto last = torch::empty({height, width}, i32);
     auto median_pos = torch::empty({height, width}, i32);
     if (poison) {

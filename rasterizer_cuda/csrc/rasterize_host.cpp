@@ -88,17 +88,8 @@ void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T*
                         const T alpha = splat_alpha(rho, z, opacity[i], opacity_cutoff_sq(opacity[i]), near, raw, clamped);
                         composite_step(s, alpha, z, feats + int64_t(nf) * i, nf, pos, near, far);
                     }
-                    T* out = image + (int64_t(y) * width + x) * out_c;
-                    for (int k = 0; k < nf; ++k) out[k] = s.feat[k];
-                    out[nf] = s.acc;
-                    out[nf + 1] = s.depth_sum;
-                    out[nf + 2] = s.median;
-                    out[nf + 3] = s.distortion;
-                    T* a = aux + (int64_t(y) * width + x) * 4;
-                    a[0] = s.transmittance;
-                    a[1] = s.m1;
-                    a[2] = s.m2;
-                    a[3] = s.m_shift;
+                    pixel_write(s, nf, image + (int64_t(y) * width + x) * out_c,
+                                aux + (int64_t(y) * width + x) * AUX_CHANNELS);
                     last[int64_t(y) * width + x] = s.last;
                     median_pos[int64_t(y) * width + x] = s.median_pos;
                 }
@@ -127,19 +118,8 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
                     if (x >= width || y >= height) continue;
                     const int64_t pix = int64_t(y) * width + x;
                     PixelGrad<T> g;
-                    const T* gi = grad_image + pix * out_c;
-                    for (int k = 0; k < MAX_FEATURES; ++k) g.g_feat[k] = k < nf ? gi[k] : T(0);
-                    g.g_acc = gi[nf];
-                    g.g_depth = gi[nf + 1];
-                    g.g_median = gi[nf + 2];
-                    g.g_distortion = gi[nf + 3];
-                    g.acc = image[pix * out_c + nf];
-                    g.transmittance = aux[pix * 4];
-                    g.m1 = aux[pix * 4 + 1];
-                    g.m2 = aux[pix * 4 + 2];
-                    g.m_shift = aux[pix * 4 + 3];
-                    g.behind = T(0);
-                    g.median_pos = median_pos[pix];
+                    pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf,
+                                    median_pos[pix]);
                     const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
                     for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
                         const int32_t i = sorted[pos];
@@ -203,7 +183,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
     Bins bins = bin_splats(box.to(torch::kFloat64), visible, depth, int(width), int(height), int(tile_size));
     const int nf = int(feats.size(1));
     auto image = torch::empty({height, width, nf + 4}, feats.options());
-    auto aux = torch::empty({height, width, 4}, feats.options());
+    auto aux = torch::empty({height, width, AUX_CHANNELS}, feats.options());
     auto last = torch::empty({height, width}, torch::kInt32);
     auto median_pos = torch::empty({height, width}, torch::kInt32);
     if (poison) {

@@ -236,6 +236,22 @@ R2D_HD void composite_step(PixelState<T>& s, T alpha, T z, const T* f, int nf, i
     s.last = pos;
 }
 
+// Per-pixel record of the forward: outputs [nf + 4] (features, A, D, median, distortion) and
+// aux [AUX_CHANNELS] (T_final, M1, M2, m_shift), what the backward starts from.
+constexpr int AUX_CHANNELS = 4;
+
+template <typename T> R2D_HD void pixel_write(const PixelState<T>& s, int nf, T* out, T* aux) {
+    for (int k = 0; k < nf; ++k) out[k] = s.feat[k];
+    out[nf] = s.acc;
+    out[nf + 1] = s.depth_sum;
+    out[nf + 2] = s.median;
+    out[nf + 3] = s.distortion;
+    aux[0] = s.transmittance;
+    aux[1] = s.m1;
+    aux[2] = s.m2;
+    aux[3] = s.m_shift;
+}
+
 // The backward pass of one pixel, back to front. Holds the output gradients, the forward totals and
 // the running "behind" sum S = sum_{k after} c_k w_k.
 template <typename T> struct PixelGrad {
@@ -247,6 +263,24 @@ template <typename T> struct PixelGrad {
     T behind;              // S
     int32_t median_pos;
 };
+
+// The backward state of one pixel from its output gradients `grad` [nf + 4], the forward's `out`
+// [nf + 4] and `aux` [AUX_CHANNELS] of that pixel.
+template <typename T>
+R2D_HD void pixel_grad_init(PixelGrad<T>& g, const T* grad, const T* out, const T* aux, int nf, int32_t median_pos) {
+    for (int k = 0; k < MAX_FEATURES; ++k) g.g_feat[k] = k < nf ? grad[k] : T(0);
+    g.g_acc = grad[nf];
+    g.g_depth = grad[nf + 1];
+    g.g_median = grad[nf + 2];
+    g.g_distortion = grad[nf + 3];
+    g.acc = out[nf];
+    g.transmittance = aux[0];
+    g.m1 = aux[1];
+    g.m2 = aux[2];
+    g.m_shift = aux[3];
+    g.behind = T(0);
+    g.median_pos = median_pos;
+}
 
 // dL/dalpha, dL/dz and dL/df (into g_f) of the composited splat at `pos` with (alpha, z, f).
 // Implements w_i = alpha_i T_i: dL/dw_i = c_i = gF·f_i + gA + gD z_i + gDist (m_i² A - 2 m_i M1 + M2),

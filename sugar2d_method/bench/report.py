@@ -57,12 +57,18 @@ def tables(results: List[dict], methods: Sequence[str], scenes: Sequence[str]) -
     return "\n".join(lines)
 
 
-def plot_chamfer(results: List[dict], methods: Sequence[str], scenes: Sequence[str], path: Path) -> None:
+def _pyplot():
+    """matplotlib's pyplot on the file-only Agg backend (no display needed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def plot_chamfer(results: List[dict], methods: Sequence[str], scenes: Sequence[str], path: Path) -> None:
+    plt = _pyplot()
     by = {(r["scene"], r["method"]): r for r in results}
     fig, ax = plt.subplots(figsize=(1.2 + 1.1 * len(methods) * max(1, len(scenes)) / 2, 3.6))
     width = 0.8 / max(1, len(scenes))
@@ -81,11 +87,7 @@ def plot_chamfer(results: List[dict], methods: Sequence[str], scenes: Sequence[s
 
 
 def plot_time_quality(results: List[dict], methods: Sequence[str], scenes: Sequence[str], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     by = {(r["scene"], r["method"]): r for r in results}
     fig, ax = plt.subplots(figsize=(5, 3.6))
     best = {s: min((by[(s, m)]["chamfer"] for m in methods if by.get((s, m), {}).get("chamfer") is not None),
@@ -121,11 +123,7 @@ def render_normals(config: Path) -> Optional[np.ndarray]:
 
 def plot_normals(normals: Dict[str, Dict[str, np.ndarray]], methods: Sequence[str], scenes: Sequence[str],
                  path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     cols = [m for m in methods if any(m in normals.get(s, {}) for s in scenes)]
     if not cols:
         return

@@ -168,10 +168,12 @@ def run_one(scene: Path, method: str, settings: BenchSettings) -> dict:
     eval_json = settings.output / "runs" / scene.name / f"{method}.ns-eval.json"
     _run(["ns-eval", "--load-config", str(config), "--output-path", str(eval_json)], log)
     images = json.loads(eval_json.read_text())["results"]
+    gaussians = gaussian_count(config)
     result = {
         "scene": scene.name, "method": method, "kind": scene_kind(scene), "train_seconds": round(train_s, 1),
         "export_seconds": round(export_s, 1), "config": str(config), "mesh": str(mesh_dir / "mesh.ply"),
-        "gaussians": gaussian_count(config), "stage1_gaussians": gaussian_count(run / "config.yml"),
+        "gaussians": gaussians,
+        "stage1_gaussians": gaussians if config == run / "config.yml" else gaussian_count(run / "config.yml"),
         "psnr": images.get("psnr"), "ssim": images.get("ssim"), "lpips": images.get("lpips"),
         **mesh_metrics(scene, mesh_dir / "mesh.ply", settings),
     }
