@@ -101,3 +101,23 @@ def test_missing_prior_folder_and_priors_off(tmp_path):
 def test_find_prior_files_rejects_repeated_stems(tmp_path):
     with pytest.raises(ValueError, match="stems repeat: a"):
         find_prior_files(tmp_path, [Path("x/a.png"), Path("y/a.jpg")], [(4, 4), (4, 4)])
+
+
+def test_metadata_says_whether_the_scene_has_masks(tmp_path):
+    """`has_masks` drives the models' "auto" training background."""
+    import json
+
+    from PIL import Image
+
+    plain, masked = tmp_path / "plain", tmp_path / "masked"
+    write_pattern_scene(plain, n=3)
+    assert _datamanager(plain).train_dataset.metadata["has_masks"] is False
+    stems = write_pattern_scene(masked, n=3)
+    meta = json.loads((masked / "transforms.json").read_text())
+    (masked / "masks").mkdir()
+    for frame, stem in zip(meta["frames"], stems):
+        Image.fromarray(np.full((30, 40), 255, np.uint8)).save(masked / "masks" / f"{stem}.png")
+        frame["mask_path"] = f"masks/{stem}.png"
+    (masked / "transforms.json").write_text(json.dumps(meta))
+    dm = _datamanager(masked)
+    assert dm.train_dataset.metadata["has_masks"] is True and "mask" in dm.cached_train[0]

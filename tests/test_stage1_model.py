@@ -30,11 +30,12 @@ def _cameras() -> Cameras:
                    width=W, height=H, camera_type=CameraType.PERSPECTIVE)
 
 
-def _model(seed: int = 0):
+def _model(seed: int = 0, **overrides):
     g = torch.Generator().manual_seed(seed)
     xyz = torch.randn(150, 3, generator=g) * 0.5
     rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
-    cfg = Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0, dbscan=True)
+    cfg = Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0, dbscan=True,
+                             **overrides)
     return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata={},
                      seed_points=(xyz, rgb))
 
@@ -138,6 +139,34 @@ def test_outputs_for_the_viewer_and_eval():
     metrics, images = model.get_image_metrics_and_images(out, {"image": torch.zeros(H, W, 3, dtype=torch.uint8)})
     assert set(metrics) == {"psnr", "ssim"}
     assert {"img", "normal", "depth", "distortion"} <= set(images)
+
+
+def test_random_background_renders_and_targets_the_same_colour():
+    """Training with a random background: empty pixels render the step's colour and the target takes it
+    outside the mask; inside the mask and at eval the image and the fixed background are used."""
+    model = _model(background_mode="random")
+    model.train()
+    camera = _cameras()[0:1]
+    image = torch.full((H, W, 3), 128, dtype=torch.uint8)
+    mask = torch.zeros(H, W, 1, dtype=torch.bool)
+    mask[: H // 2] = True
+    outs = []
+    for step in (4, 5):
+        model.step = step
+        out = model.get_outputs(camera)
+        bg = out["background"]
+        target = model._gt({"image": image, "mask": mask}, out)
+        assert torch.allclose(target[~mask[..., 0]], bg.expand(int((~mask).sum()), 3))
+        assert torch.allclose(target[mask[..., 0]], torch.full((int(mask.sum()), 3), 128 / 255))
+        outs.append(out)
+    (a, b), alpha = outs, outs[0]["accumulation"].detach()
+    assert not torch.equal(a["background"], b["background"])
+    assert float((1 - alpha).max()) > 0.1  # some pixels show the background
+    assert torch.allclose(a["rgb"] - b["rgb"], (1 - alpha) * (a["background"] - b["background"]), atol=1e-5)
+    model.eval()
+    out = model.get_outputs_for_camera(camera)
+    assert "background" not in out
+    assert torch.equal(model._gt({"image": image, "mask": mask}, out)[~mask[..., 0]], torch.zeros(int((~mask).sum()), 3))
 
 
 def test_priors_required_unless_turned_off():

@@ -10,7 +10,8 @@
 - `train_dataset.metadata["prior_views"]` is a callable returning the undistorted training views
   (`PriorView`), which the model uses for its prior-guided initialisation; `dataparser_transform`,
   `dataparser_scale` and `camera_centers` let models map files between frames (stage 2 reads the
-  stage-1 mesh, which is stored in the data's original frame).
+  stage-1 mesh, which is stored in the data's original frame); `has_masks` picks the models'
+  "auto" training background.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         meta["dataparser_transform"] = self.train_dataparser_outputs.dataparser_transform.numpy()
         meta["dataparser_scale"] = float(self.train_dataparser_outputs.dataparser_scale)
         meta["camera_centers"] = self.train_dataset.cameras.camera_to_worlds[:, :3, 3].numpy()
+        meta["has_masks"] = self.train_dataparser_outputs.mask_filenames is not None
         if self._priors is not None:
             self.train_dataset.metadata["prior_views"] = self.prior_views
         elif self.config.load_priors:

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple, Type
+from typing import Dict, List, Literal, Optional, Tuple, Type
 
 import numpy as np
 import open3d as o3d
@@ -34,7 +34,8 @@ from rasterizer_cuda import normal_from_depth, rasterize_gaussians, rasterize_su
 from sugar2d_method.frames import to_original_frame
 from sugar2d_method.stage1.density import scene_extent
 from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, photometric_loss, psnr, ssim
-from sugar2d_method.stage1.model import _as_float_image, _normal_image, _view_matrices, rescale_position_lr
+from sugar2d_method.stage1.background import composite_target, step_background, uses_random_background
+from sugar2d_method.stage1.model import _normal_image, _view_matrices, rescale_position_lr
 
 from sugar2d_method.stage1.ply import write_gaussians_ply
 
@@ -65,7 +66,9 @@ class RefineModelConfig(ModelConfig):
     sh_degree: int = 3  # SH degree, raised by one every 1k of the 8k iterations (SuGaR)
     init_opacity: float = 0.1  # SuGaR: bound Gaussians start at opacity 0.1
     mask_rgb_loss: bool = False  # drop masked-out pixels from Lp
-    background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)
+    background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # as stage 1: black (eval, and training unless random)
+    background_mode: Literal["auto", "fixed", "random"] = "auto"  # as stage 1 (`Sugar2DModelConfig.background_mode`)
+    seed: int = 0  # seeds the random background colours by (seed, step)
     near_plane: float = 0.01
     far_plane: float = 100.0
 
@@ -127,6 +130,7 @@ class RefineModel(Model):
         self.register_buffer("vertex_lr_scale", torch.tensor(10.0 * extent / math.sqrt(max(len(v0), 1))))
         self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
+        self.random_background = uses_random_background(self.config.background_mode, self.kwargs.get("metadata") or {})
         if mesh.has_vertex_colors():
             vc = torch.as_tensor(np.asarray(mesh.vertex_colors), dtype=torch.float32)
             colors = vc[faces].mean(dim=1)
@@ -195,7 +199,9 @@ class RefineModel(Model):
         means, R = self._bound()
         sh = torch.cat([p["features_dc"][:, None], p["features_rest"]], dim=1)
         opac = torch.sigmoid(p["opacities"])[:, 0]
-        common = dict(sh_degree=self.active_sh_degree(), background=self.background, near=self.config.near_plane,
+        background = (step_background(self.background, self.random_background, self.config.seed, self.step)
+                      if self.training else self.background)
+        common = dict(sh_degree=self.active_sh_degree(), background=background, near=self.config.near_plane,
                       far=self.config.far_plane)
         self._last_rotation = rot_c2w.detach()
         if self.config.strict_2d:
@@ -214,6 +220,8 @@ class RefineModel(Model):
                    "normal": _normal_image(out.normal.detach())}
         if distortion is not None:
             outputs["distortion"] = distortion
+        if self.training:
+            outputs["background"] = background
         if self.training and self.config.strict_2d_regularizers:
             depth_normal = normal_from_depth(out.depth_median, viewmat, K) * out.alpha.detach()
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal)
@@ -224,12 +232,19 @@ class RefineModel(Model):
         return self.get_outputs(camera.to(self.device))
 
     # --- losses -------------------------------------------------------------------------------
+    def _gt(self, batch: Dict, outputs: Optional[Dict] = None) -> Tensor:
+        """Target image as in stage 1 (`Sugar2DModel._gt`)."""
+        background = outputs.get("background", self.background) if outputs is not None else self.background
+        mask = batch.get("mask") if self.random_background else None
+        return composite_target(batch["image"].to(self.device), background.to(self.device),
+                                None if mask is None else mask.to(self.device))
+
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
-        gt = _as_float_image(batch["image"].to(self.device), self.background)
+        gt = self._gt(batch, outputs)
         return {"psnr": psnr(outputs["rgb"].detach(), gt), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
-        gt = _as_float_image(batch["image"].to(self.device), self.background)
+        gt = self._gt(batch, outputs)
         mask = batch["mask"].to(self.device).float() if ("mask" in batch and self.config.mask_rgb_loss) else None
         v = self.vertices
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim, mask),
@@ -242,7 +257,7 @@ class RefineModel(Model):
         return losses
 
     def get_image_metrics_and_images(self, outputs: Dict, batch: Dict) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
-        gt = _as_float_image(batch["image"].to(self.device), self.background)
+        gt = self._gt(batch)
         rgb = outputs["rgb"].clamp(0, 1)
         return ({"psnr": float(psnr(rgb, gt)), "ssim": float(ssim(rgb, gt))},
                 {"img": torch.cat([gt, rgb], dim=1), "normal": outputs["normal"]})

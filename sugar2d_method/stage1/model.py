@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Dict, List, Optional, Tuple, Type
+from typing import Dict, List, Literal, Optional, Tuple, Type
 
 import numpy as np
 import torch
@@ -34,6 +34,7 @@ from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
+from .background import composite_target, step_background, uses_random_background
 from .pruning import dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
@@ -63,7 +64,8 @@ class Sugar2DModelConfig(ModelConfig):
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
-    background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background
+    background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
+    background_mode: Literal["auto", "fixed", "random"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "auto" = random iff the scene has masks, else fixed
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
     mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
@@ -80,14 +82,6 @@ def _view_matrices(camera: Cameras) -> Tuple[Tensor, Tensor, Tensor, int, int]:
     c2w = c2w @ torch.as_tensor(FLIP_YZ, dtype=torch.float32, device=camera.device)
     K = camera.get_intrinsics_matrices().reshape(-1, 3, 3)[0].to(torch.float32)
     return torch.linalg.inv(c2w), c2w[:3, :3], K, int(camera.width.reshape(-1)[0]), int(camera.height.reshape(-1)[0])
-
-
-def _as_float_image(image: Tensor, background: Tensor) -> Tensor:
-    """Batch image [H,W,3|4] (uint8 or float) as float RGB, RGBA composited on the background."""
-    img = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
-    if img.shape[-1] == 4:
-        img = img[..., :3] * img[..., 3:] + background * (1 - img[..., 3:])
-    return img
 
 
 def _normal_image(normal: Tensor) -> Tensor:
@@ -131,6 +125,7 @@ class Sugar2DModel(Model):
         self.density_stats = DensityStats(n)
         self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
+        self.random_background = uses_random_background(self.config.background_mode, self.kwargs.get("metadata") or {})
         self.step = 0
         self.extent = 1.0
         self.optimizers: Dict[str, torch.optim.Optimizer] = {}
@@ -269,9 +264,11 @@ class Sugar2DModel(Model):
         viewmat, rot_c2w, K, width, height = _view_matrices(camera)
         p = self.gauss_params
         sh = torch.cat([p["features_dc"][:, None], p["features_rest"]], dim=1)
+        background = (step_background(self.background, self.random_background, self.config.seed, self.step)
+                      if self.training else self.background)
         out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
                                 sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
-                                background=self.background, near=self.config.near_plane, far=self.config.far_plane)
+                                background=background, near=self.config.near_plane, far=self.config.far_plane)
         r = self.config.depth_ratio
         surf_depth = (1 - r) * out.depth_expected + r * out.depth_median
         depth_normal = normal_from_depth(surf_depth, viewmat, K) * out.alpha.detach()
@@ -287,7 +284,8 @@ class Sugar2DModel(Model):
         }
         if self.training:
             self._last_render = (out.means2d, out.radii, width, height)
-            outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w)
+            outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
+                           background=background)
         return outputs
 
     @torch.no_grad()
@@ -295,17 +293,22 @@ class Sugar2DModel(Model):
         return self.get_outputs(camera.to(self.device))
 
     # --- losses and metrics -------------------------------------------------------------------
-    def _gt(self, batch: Dict) -> Tensor:
-        return _as_float_image(batch["image"].to(self.device), self.background)
+    def _gt(self, batch: Dict, outputs: Optional[Dict] = None) -> Tensor:
+        """Target image: over the step's background (training outputs carry it), else the fixed one;
+        the scene mask composites it only with a random background (2DGS trains on the whole image)."""
+        background = outputs.get("background", self.background) if outputs is not None else self.background
+        mask = batch.get("mask") if self.random_background else None
+        return composite_target(batch["image"].to(self.device), background.to(self.device),
+                                None if mask is None else mask.to(self.device))
 
     def _mask(self, batch: Dict) -> Optional[Tensor]:
         return batch["mask"].to(self.device).float() if "mask" in batch else None
 
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
-        return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch)), "gaussian_count": torch.tensor(float(self.num_points))}
+        return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch, outputs)), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
-        gt, mask, s = self._gt(batch), self._mask(batch), self.schedule
+        gt, mask, s = self._gt(batch, outputs), self._mask(batch), self.schedule
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim,
                                                   mask if self.config.mask_rgb_loss else None)}
         if self.config.lambda_normal_prior > 0:
