@@ -61,6 +61,7 @@ class Sugar2DModelConfig(ModelConfig):
     dbscan: bool = True  # supplementary §2: DBSCAN pruning of floaters
     dbscan_k: int = 4  # k-NN and DBSCAN min_samples (supplementary §2)
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
+    dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
@@ -235,8 +236,9 @@ class Sugar2DModel(Model):
     def dbscan_prune(self, step: int) -> None:
         """Supplementary §2: keep the largest DBSCAN cluster of surfel centres."""
         with torch.no_grad():
+            voxel = float(torch.exp(self.gauss_params["scales"]).max(dim=1).values.median()) if self.config.dbscan_merge_clones else 0.0
             keep, eps = dbscan_keep_mask(self.gauss_params["means"].detach().cpu().numpy(), self.config.dbscan_k,
-                                         self.config.dbscan_eps_percentile)
+                                         self.config.dbscan_eps_percentile, voxel)
             removed = int((~keep).sum())
             keep_surfels(self.gauss_params, self.optimizers, torch.as_tensor(keep, device=self.device))
             self.density_stats.reset(self.num_points)

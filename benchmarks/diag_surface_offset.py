@@ -1,0 +1,121 @@
+"""Where a stage-1 run's surface sits relative to the GT surface of a sugar2d-synth scene (CPU).
+
+Four measurements behind the "erosion" and DBSCAN notes in RESULTS.md:
+1. signed distance (Open3D, negative = inside the GT mesh) of the run's surfel centres near the
+   surface, median and opacity-weighted mean, in the scene's units;
+2. the run's mesh scored as is and pushed outwards along its vertex normals by `--offsets`
+   (a what-if: how much of the Chamfer a uniform inward offset explains);
+3. silhouette dilation of surfels placed exactly on the GT surface (GT normals, opacity 0.9):
+   rendered alpha area over mask area, and pixels with alpha >= 0.5 outside the mask, per scale;
+4. DBSCAN pruning (supplementary §2) applied to the run's final surfels, on the raw centres and on
+   the centres merged per voxel of the median surfel size: surfels outside the largest cluster.
+
+  python benchmarks/diag_surface_offset.py --run RUN --mesh MESH.ply --scene outputs/bench_stage1/bunny
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import torch
+from PIL import Image
+
+from rasterizer_cuda.api import rasterize_surfels
+from sugar2d_method.eval.mesh_metrics import compare_meshes, sample_surface
+from sugar2d_method.eval.oracle import frame_camera, load_transforms
+from sugar2d_method.stage1.init import quats_from_normals
+from sugar2d_method.stage1.pruning import dbscan_keep_mask
+
+
+def _surfels(run: Path) -> dict:
+    ckpt = sorted((run / "nerfstudio_models").glob("*.ckpt"))[-1]
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)["pipeline"]
+    return {k.split(".")[-1]: v for k, v in state.items() if "gauss_params" in k}
+
+
+def surfel_offsets(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
+    g = _surfels(run)
+    tr = json.loads((run / "dataparser_transforms.json").read_text())
+    t, s = np.asarray(tr["transform"]), float(tr["scale"])
+    means = (g["means"].numpy() / s - t[:, 3]) @ t[:, :3]  # nerfstudio frame -> the scene's frame
+    opacity = torch.sigmoid(g["opacities"][:, 0]).numpy()
+    sdf = scene_sdf.compute_signed_distance(o3d.core.Tensor(means.astype(np.float32))).numpy()
+    near = np.abs(sdf) < 0.1
+    return {"surfels": int(len(sdf)), "near_surface": int(near.sum()), "sdf_median": float(np.median(sdf[near])),
+            "sdf_opacity_weighted_mean": float(np.average(sdf[near], weights=opacity[near]))}
+
+
+def dbscan_removals(run: Path) -> dict:
+    g = _surfels(run)
+    means = g["means"].numpy()
+    voxel = float(torch.exp(g["scales"]).max(dim=1).values.median())
+    raw, eps_raw = dbscan_keep_mask(means)
+    merged, eps_merged = dbscan_keep_mask(means, voxel=voxel)
+    return {"surfels": int(len(means)), "raw_removed": int((~raw).sum()), "raw_eps": eps_raw, "voxel": voxel,
+            "merged_removed": int((~merged).sum()), "merged_eps": eps_merged}
+
+
+def offset_mesh_scores(mesh_path: Path, gt: o3d.geometry.TriangleMesh, offsets: list) -> list:
+    mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+    mesh.compute_vertex_normals()
+    v, f, n = np.asarray(mesh.vertices), np.asarray(mesh.triangles), np.asarray(mesh.vertex_normals)
+    rows = []
+    for off in offsets:
+        m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), v + off * n, f)
+        rows.append({"offset": off, "accuracy": m.accuracy, "completeness": m.completeness, "chamfer": m.chamfer,
+                     "f1": m.fscore_1, "f0_5": m.fscore_0_5})
+    return rows
+
+
+def gt_surfel_dilation(scene: Path, gt: o3d.geometry.TriangleMesh, scales: list, count: int, views: int) -> list:
+    v, f = np.asarray(gt.vertices), np.asarray(gt.triangles)
+    pts, normals = sample_surface(v, f, count, np.random.default_rng(0))
+    quats = torch.as_tensor(quats_from_normals(normals), dtype=torch.float32)
+    meta = load_transforms(scene)
+    rows = []
+    for scale in scales:
+        ratios, extra = [], []
+        for frame in meta["frames"][:views]:
+            K, c2w = frame_camera(meta, frame)[:2]
+            mask = np.asarray(Image.open(scene / frame["mask_path"])) > 0
+            with torch.no_grad():
+                out = rasterize_surfels(torch.as_tensor(pts, dtype=torch.float32), quats, torch.full((count, 2), scale),
+                                        torch.full((count,), 0.9), torch.ones(count, 3),
+                                        torch.as_tensor(np.linalg.inv(c2w), dtype=torch.float32),
+                                        torch.as_tensor(K, dtype=torch.float32), mask.shape[1], mask.shape[0])
+            alpha = out.alpha[..., 0].numpy()
+            ratios.append(alpha.sum() / mask.sum())
+            extra.append(int(((alpha >= 0.5) & ~mask).sum()))
+        rows.append({"scale": scale, "alpha_area_over_mask": float(np.mean(ratios)),
+                     "pixels_outside_mask": float(np.mean(extra)), "mask_pixels": int(mask.sum())})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", type=Path, required=True, help="stage-1 run folder (config.yml, nerfstudio_models/)")
+    ap.add_argument("--mesh", type=Path, required=True, help="the run's exported mesh (scene frame)")
+    ap.add_argument("--scene", type=Path, required=True)
+    ap.add_argument("--offsets", type=float, nargs="+", default=[0.0, 0.006, 0.012])
+    ap.add_argument("--scales", type=float, nargs="+", default=[0.005, 0.01, 0.02])
+    ap.add_argument("--surfels", type=int, default=50000)
+    ap.add_argument("--views", type=int, default=6)
+    args = ap.parse_args()
+    meta = load_transforms(args.scene)
+    gt_path = args.scene / meta["sugar2d_synth"]["gt_mesh"]
+    gt = o3d.io.read_triangle_mesh(str(gt_path))
+    sdf_scene = o3d.t.geometry.RaycastingScene()
+    sdf_scene.add_triangles(o3d.t.io.read_triangle_mesh(str(gt_path)))
+    result = {"surfels": surfel_offsets(args.run, sdf_scene),
+              "offset_mesh": offset_mesh_scores(args.mesh, gt, args.offsets),
+              "gt_surfel_dilation": gt_surfel_dilation(args.scene, gt, args.scales, args.surfels, args.views),
+              "dbscan": dbscan_removals(args.run)}
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    main()
