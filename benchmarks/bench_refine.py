@@ -37,13 +37,15 @@ def main() -> None:
     ap.add_argument("--faces", type=int, default=20000)
     ap.add_argument("--iterations", type=int, default=600)
     ap.add_argument("--res-scale", type=float, default=0.5)
+    ap.add_argument("--extra-args", default="", help="more ns-train flags, one string")
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     cmd = ["ns-train", "sugar2d-refine", "--data", str(args.scene), "--output-dir", str(args.out), "--timestamp", "run",
            "--vis", "tensorboard", "--max-num-iterations", str(args.iterations), "--steps-per-eval-image",
            str(10 * args.iterations), "--steps-per-save", str(args.iterations),
            "--pipeline.datamanager.camera-res-scale-factor", str(args.res_scale),
-           "--pipeline.model.stage1-run", str(args.stage1), "--pipeline.model.target-faces", str(args.faces)]
+           "--pipeline.model.stage1-run", str(args.stage1), "--pipeline.model.target-faces", str(args.faces),
+           *args.extra_args.split()]
     t0 = time.time()
     with open(args.out / "refine.log", "w") as log:
         subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT)
