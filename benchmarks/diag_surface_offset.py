@@ -11,6 +11,7 @@ Four measurements behind the "erosion" and DBSCAN notes in RESULTS.md:
    the centres merged per voxel of the median surfel size: surfels outside the largest cluster.
 
   python benchmarks/diag_surface_offset.py --run RUN --mesh MESH.ply --scene outputs/bench_stage1/bunny
+  python benchmarks/diag_surface_offset.py --vertices MESH.ply [MESH.ply ...] --scene SCENE   # vertices only
 """
 
 from __future__ import annotations
@@ -47,6 +48,16 @@ def surfel_offsets(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict
     near = np.abs(sdf) < 0.1
     return {"surfels": int(len(sdf)), "near_surface": int(near.sum()), "sdf_median": float(np.median(sdf[near])),
             "sdf_opacity_weighted_mean": float(np.average(sdf[near], weights=opacity[near]))}
+
+
+def vertex_offsets(paths: list, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
+    """Median signed distance of each mesh's vertices within 0.05 of the GT surface."""
+    out = {}
+    for path in paths:
+        v = np.asarray(o3d.io.read_triangle_mesh(str(path)).vertices, dtype=np.float32)
+        sdf = scene_sdf.compute_signed_distance(o3d.core.Tensor(v)).numpy()
+        out[str(path)] = float(np.median(sdf[np.abs(sdf) < 0.05]))
+    return out
 
 
 def dbscan_removals(run: Path) -> dict:
@@ -97,8 +108,9 @@ def gt_surfel_dilation(scene: Path, gt: o3d.geometry.TriangleMesh, scales: list,
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, required=True, help="stage-1 run folder (config.yml, nerfstudio_models/)")
-    ap.add_argument("--mesh", type=Path, required=True, help="the run's exported mesh (scene frame)")
+    ap.add_argument("--run", type=Path, help="stage-1 run folder (config.yml, nerfstudio_models/)")
+    ap.add_argument("--mesh", type=Path, help="the run's exported mesh (scene frame)")
+    ap.add_argument("--vertices", type=Path, nargs="+", help="only: vertex signed distances of these meshes")
     ap.add_argument("--scene", type=Path, required=True)
     ap.add_argument("--offsets", type=float, nargs="+", default=[0.0, 0.006, 0.012])
     ap.add_argument("--scales", type=float, nargs="+", default=[0.005, 0.01, 0.02])
@@ -110,6 +122,11 @@ def main() -> None:
     gt = o3d.io.read_triangle_mesh(str(gt_path))
     sdf_scene = o3d.t.geometry.RaycastingScene()
     sdf_scene.add_triangles(o3d.t.io.read_triangle_mesh(str(gt_path)))
+    if args.vertices:
+        print(json.dumps({"vertex_sdf_median": vertex_offsets(args.vertices, sdf_scene)}, indent=1))
+        return
+    if args.run is None or args.mesh is None:
+        ap.error("--run and --mesh are required (or --vertices)")
     result = {"surfels": surfel_offsets(args.run, sdf_scene),
               "offset_mesh": offset_mesh_scores(args.mesh, gt, args.offsets),
               "gt_surfel_dilation": gt_surfel_dilation(args.scene, gt, args.scales, args.surfels, args.views),
