@@ -34,7 +34,7 @@ from rasterizer_cuda import normal_from_depth, rasterize_gaussians, rasterize_su
 from sugar2d_method.frames import to_original_frame
 from sugar2d_method.stage1.density import scene_extent
 from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, photometric_loss, psnr, ssim
-from sugar2d_method.stage1.background import composite_target, step_background, uses_random_background
+from sugar2d_method.stage1.background import step_background, training_target, uses_random_background
 from sugar2d_method.stage1.model import _normal_image, _view_matrices, rescale_position_lr
 
 from sugar2d_method.stage1.ply import write_gaussians_ply
@@ -233,11 +233,7 @@ class RefineModel(Model):
 
     # --- losses -------------------------------------------------------------------------------
     def _gt(self, batch: Dict, outputs: Optional[Dict] = None) -> Tensor:
-        """Target image as in stage 1 (`Sugar2DModel._gt`)."""
-        background = outputs.get("background", self.background) if outputs is not None else self.background
-        mask = batch.get("mask") if self.random_background else None
-        return composite_target(batch["image"].to(self.device), background.to(self.device),
-                                None if mask is None else mask.to(self.device))
+        return training_target(batch, outputs, self.background, self.random_background, self.device)
 
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
         gt = self._gt(batch, outputs)

@@ -10,7 +10,7 @@ random colour makes the silhouette and the empty space visible to the photometri
 
 from __future__ import annotations
 
-from typing import Optional
+from typing import Dict, Optional
 
 import torch
 from torch import Tensor
@@ -44,3 +44,12 @@ def composite_target(image: Tensor, background: Tensor, mask: Optional[Tensor] =
         return img
     m = mask.to(img.dtype)
     return img * m + background * (1 - m)
+
+
+def training_target(batch: Dict, outputs: Optional[Dict], fixed: Tensor, random: bool, device) -> Tensor:
+    """A model's target image for `batch`: over the step's background (training outputs carry it as
+    "background"), else over `fixed`; the scene mask composites it only with a random background
+    (with a fixed one the whole image is the target, as in 2DGS)."""
+    background = outputs.get("background", fixed) if outputs is not None else fixed
+    mask = batch.get("mask") if random else None
+    return composite_target(batch["image"].to(device), background.to(device), None if mask is None else mask.to(device))

@@ -34,7 +34,7 @@ from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
-from .background import composite_target, step_background, uses_random_background
+from .background import step_background, training_target, uses_random_background
 from .pruning import dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
@@ -296,12 +296,7 @@ class Sugar2DModel(Model):
 
     # --- losses and metrics -------------------------------------------------------------------
     def _gt(self, batch: Dict, outputs: Optional[Dict] = None) -> Tensor:
-        """Target image: over the step's background (training outputs carry it), else the fixed one;
-        the scene mask composites it only with a random background (2DGS trains on the whole image)."""
-        background = outputs.get("background", self.background) if outputs is not None else self.background
-        mask = batch.get("mask") if self.random_background else None
-        return composite_target(batch["image"].to(self.device), background.to(self.device),
-                                None if mask is None else mask.to(self.device))
+        return training_target(batch, outputs, self.background, self.random_background, self.device)
 
     def _mask(self, batch: Dict) -> Optional[Tensor]:
         return batch["mask"].to(self.device).float() if "mask" in batch else None
