@@ -28,8 +28,9 @@ from PIL import Image
 from rasterizer_cuda.api import rasterize_surfels
 from sugar2d_method.eval.mesh_metrics import compare_meshes, sample_surface
 from sugar2d_method.eval.oracle import frame_camera, load_transforms
+from sugar2d_method.frames import to_original_frame
 from sugar2d_method.stage1.init import quats_from_normals
-from sugar2d_method.stage1.pruning import dbscan_keep_mask
+from sugar2d_method.stage1.pruning import clone_merge_voxel, dbscan_keep_mask
 
 
 def _surfels(run: Path) -> dict:
@@ -41,8 +42,7 @@ def _surfels(run: Path) -> dict:
 def surfel_offsets(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
     g = _surfels(run)
     tr = json.loads((run / "dataparser_transforms.json").read_text())
-    t, s = np.asarray(tr["transform"]), float(tr["scale"])
-    means = (g["means"].numpy() / s - t[:, 3]) @ t[:, :3]  # nerfstudio frame -> the scene's frame
+    means = to_original_frame(g["means"].numpy(), np.asarray(tr["transform"]), float(tr["scale"]))
     opacity = torch.sigmoid(g["opacities"][:, 0]).numpy()
     sdf = scene_sdf.compute_signed_distance(o3d.core.Tensor(means.astype(np.float32))).numpy()
     near = np.abs(sdf) < 0.1
@@ -63,7 +63,7 @@ def vertex_offsets(paths: list, scene_sdf: o3d.t.geometry.RaycastingScene) -> di
 def dbscan_removals(run: Path) -> dict:
     g = _surfels(run)
     means = g["means"].numpy()
-    voxel = float(torch.exp(g["scales"]).max(dim=1).values.median())
+    voxel = clone_merge_voxel(g["scales"])
     raw, eps_raw = dbscan_keep_mask(means)
     merged, eps_merged = dbscan_keep_mask(means, voxel=voxel)
     return {"surfels": int(len(means)), "raw_removed": int((~raw).sum()), "raw_eps": eps_raw, "voxel": voxel,

@@ -35,7 +35,7 @@ from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfel
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
 from .background import step_background, training_target, uses_random_background
-from .pruning import dbscan_keep_mask
+from .pruning import clone_merge_voxel, dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
 PARAM_NAMES = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
@@ -236,7 +236,7 @@ class Sugar2DModel(Model):
     def dbscan_prune(self, step: int) -> None:
         """Supplementary §2: keep the largest DBSCAN cluster of surfel centres."""
         with torch.no_grad():
-            voxel = float(torch.exp(self.gauss_params["scales"]).max(dim=1).values.median()) if self.config.dbscan_merge_clones else 0.0
+            voxel = clone_merge_voxel(self.gauss_params["scales"]) if self.config.dbscan_merge_clones else 0.0
             keep, eps = dbscan_keep_mask(self.gauss_params["means"].detach().cpu().numpy(), self.config.dbscan_k,
                                          self.config.dbscan_eps_percentile, voxel)
             removed = int((~keep).sum())

@@ -15,6 +15,7 @@ size (a property of the model, not of the scene).
 from __future__ import annotations
 
 import numpy as np
+import torch
 from sklearn.cluster import DBSCAN
 from sklearn.neighbors import NearestNeighbors
 
@@ -31,6 +32,11 @@ def _largest_cluster(points: np.ndarray, k: int, percentile: float) -> tuple[np.
     if len(clustered) == 0:
         return np.ones(len(points), dtype=bool), eps
     return labels == np.bincount(clustered).argmax(), eps
+
+
+def clone_merge_voxel(log_scales: torch.Tensor) -> float:
+    """The merge voxel: the median over surfels of the larger scale (scales stored as logs)."""
+    return float(torch.exp(log_scales).max(dim=1).values.median())
 
 
 def dbscan_keep_mask(points: np.ndarray, k: int = 4, percentile: float = 90.0, voxel: float = 0.0) -> tuple[np.ndarray, float]:
