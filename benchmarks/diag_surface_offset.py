@@ -6,12 +6,14 @@ Four measurements behind the "erosion" and DBSCAN notes in RESULTS.md:
 2. the run's mesh scored as is and pushed outwards along its vertex normals by `--offsets`
    (a what-if: how much of the Chamfer a uniform inward offset explains);
 3. silhouette dilation of surfels placed exactly on the GT surface (GT normals, opacity 0.9):
-   rendered alpha area over mask area, and pixels with alpha >= 0.5 outside the mask, per scale;
+   rendered alpha area over mask area, and pixels with alpha >= 0.5 outside the mask / mask pixels
+   with alpha < 0.5, per scale and per low-pass filter (`--lowpass`);
 4. DBSCAN pruning (supplementary §2) applied to the run's final surfels, on the raw centres and on
    the centres merged per voxel of the median surfel size: surfels outside the largest cluster.
 
   python benchmarks/diag_surface_offset.py --run RUN --mesh MESH.ply --scene outputs/bench_stage1/bunny
   python benchmarks/diag_surface_offset.py --vertices MESH.ply [MESH.ply ...] --scene SCENE   # vertices only
+  python benchmarks/diag_surface_offset.py --silhouettes --scene SCENE                     # item 3 only
 """
 
 from __future__ import annotations
@@ -82,14 +84,15 @@ def offset_mesh_scores(mesh_path: Path, gt: o3d.geometry.TriangleMesh, offsets: 
     return rows
 
 
-def gt_surfel_dilation(scene: Path, gt: o3d.geometry.TriangleMesh, scales: list, count: int, views: int) -> list:
+def gt_surfel_dilation(scene: Path, gt: o3d.geometry.TriangleMesh, scales: list, count: int, views: int,
+                       lowpass_modes: list) -> list:
     v, f = np.asarray(gt.vertices), np.asarray(gt.triangles)
     pts, normals = sample_surface(v, f, count, np.random.default_rng(0))
     quats = torch.as_tensor(quats_from_normals(normals), dtype=torch.float32)
     meta = load_transforms(scene)
     rows = []
-    for scale in scales:
-        ratios, extra = [], []
+    for lowpass, scale in [(m, s) for m in lowpass_modes for s in scales]:
+        ratios, extra, missing = [], [], []
         for frame in meta["frames"][:views]:
             K, c2w = frame_camera(meta, frame)[:2]
             mask = np.asarray(Image.open(scene / frame["mask_path"])) > 0
@@ -97,12 +100,15 @@ def gt_surfel_dilation(scene: Path, gt: o3d.geometry.TriangleMesh, scales: list,
                 out = rasterize_surfels(torch.as_tensor(pts, dtype=torch.float32), quats, torch.full((count, 2), scale),
                                         torch.full((count,), 0.9), torch.ones(count, 3),
                                         torch.as_tensor(np.linalg.inv(c2w), dtype=torch.float32),
-                                        torch.as_tensor(K, dtype=torch.float32), mask.shape[1], mask.shape[0])
+                                        torch.as_tensor(K, dtype=torch.float32), mask.shape[1], mask.shape[0],
+                                        lowpass=lowpass)
             alpha = out.alpha[..., 0].numpy()
             ratios.append(alpha.sum() / mask.sum())
             extra.append(int(((alpha >= 0.5) & ~mask).sum()))
-        rows.append({"scale": scale, "alpha_area_over_mask": float(np.mean(ratios)),
-                     "pixels_outside_mask": float(np.mean(extra)), "mask_pixels": int(mask.sum())})
+            missing.append(int(((alpha < 0.5) & mask).sum()))
+        rows.append({"lowpass": lowpass, "scale": scale, "alpha_area_over_mask": float(np.mean(ratios)),
+                     "pixels_outside_mask": float(np.mean(extra)), "mask_pixels_uncovered": float(np.mean(missing)),
+                     "mask_pixels": int(mask.sum())})
     return rows
 
 
@@ -116,6 +122,8 @@ def main() -> None:
     ap.add_argument("--scales", type=float, nargs="+", default=[0.005, 0.01, 0.02])
     ap.add_argument("--surfels", type=int, default=50000)
     ap.add_argument("--views", type=int, default=6)
+    ap.add_argument("--lowpass", nargs="+", default=["2dgs", "coverage"], help="surfel filters for item 3")
+    ap.add_argument("--silhouettes", action="store_true", help="only item 3 (no run needed)")
     args = ap.parse_args()
     meta = load_transforms(args.scene)
     gt_path = args.scene / meta["sugar2d_synth"]["gt_mesh"]
@@ -125,11 +133,15 @@ def main() -> None:
     if args.vertices:
         print(json.dumps({"vertex_sdf_median": vertex_offsets(args.vertices, sdf_scene)}, indent=1))
         return
+    dilation = lambda: gt_surfel_dilation(args.scene, gt, args.scales, args.surfels, args.views, args.lowpass)  # noqa: E731
+    if args.silhouettes:
+        print(json.dumps({"gt_surfel_dilation": dilation()}, indent=1))
+        return
     if args.run is None or args.mesh is None:
         ap.error("--run and --mesh are required (or --vertices)")
     result = {"surfels": surfel_offsets(args.run, sdf_scene),
               "offset_mesh": offset_mesh_scores(args.mesh, gt, args.offsets),
-              "gt_surfel_dilation": gt_surfel_dilation(args.scene, gt, args.scales, args.surfels, args.views),
+              "gt_surfel_dilation": dilation(),
               "dbscan": dbscan_removals(args.run)}
     print(json.dumps(result, indent=1))
 

@@ -15,6 +15,7 @@ from torch import Tensor
 
 from .reference import rasterize as reference
 from .reference.rasterize import TileFn
+from .reference.surfel_math import LOWPASS_MODES
 
 BACKENDS = ("auto", "torch", "cuda", "host")
 _warned_auto = False
@@ -167,6 +168,7 @@ def rasterize_surfels(
     near: float = 0.01,
     far: float = 100.0,
     backend: str = "auto",
+    lowpass: str = "2dgs",
 ) -> SurfelRender:
     """Render 2D Gaussian surfels (2DGS) from one camera.
 
@@ -174,7 +176,12 @@ def rasterize_surfels(
     in [0,1], colors [N,K,3] SH coefficients with `sh_degree`, or [N,C] precomputed (sh_degree=None).
     `near` culls surfel centres and ray-splat intersections in front of it (2DGS uses 0.2 in its own
     scene units); `near`/`far` also normalise the distortion depth m = far/(far-near)(1 - near/z).
+    `lowpass`: "2dgs" = 2DGS's screen filter max(G, exp(-|d|²)) (every surfel covers at least a ~1 px
+    blob, edge-on ones too), "coverage" = that filter scaled by the surfel's projected footprint
+    (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes.
     """
+    if lowpass not in LOWPASS_MODES:
+        raise ValueError(f"lowpass: expected one of {LOWPASS_MODES}, got {lowpass!r}")
     channels = _check_splats(means, opacities, colors, sh_degree)
     n, dtype, device = means.shape[0], means.dtype, means.device
     _check_rotation_scale(quats, scales, 2, n, dtype, device)
@@ -182,7 +189,7 @@ def rasterize_surfels(
     bg = _background(background, channels, dtype, device)
     tiles = _choose_backend(backend, means, channels)
     out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg,
-                                   near, far, tiles)
+                                   near, far, tiles, lowpass)
     return SurfelRender(**out)
 
 
@@ -203,11 +210,14 @@ def rasterize_gaussians(
     far: float = 100.0,
     eps2d: float = 0.3,
     backend: str = "auto",
+    antialiased: bool = False,
 ) -> GaussianRender:
     """Render 3D Gaussians (EWA splatting as 3DGS) from one camera.
 
     Either quats [N,4] + scales [N,3], or a precomputed world covariance `covars` [N,3,3] (then
-    quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3).
+    quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3);
+    `antialiased` scales each opacity by sqrt(det Σ / det(Σ + eps2d I)) (Mip-Splatting, gsplat's
+    "antialiased" mode), so the dilation does not widen thin or sub-pixel Gaussians.
     """
     channels = _check_splats(means, opacities, colors, sh_degree)
     n, dtype, device = means.shape[0], means.dtype, means.device
@@ -225,7 +235,7 @@ def rasterize_gaussians(
     bg = _background(background, channels, dtype, device)
     tiles = _choose_backend(backend, means, channels)
     out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
-                                     width, height, bg, near, far, eps2d, tiles)
+                                     width, height, bg, near, far, eps2d, tiles, antialiased)
     out.pop("distortion")
     return GaussianRender(**out)
 

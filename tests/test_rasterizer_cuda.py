@@ -86,6 +86,10 @@ def _surfels(inputs, viewmat, K, width, height, backend):
     return rasterize_surfels(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend)
 
 
+def _surfels_coverage(inputs, viewmat, K, width, height, backend):
+    return rasterize_surfels(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend, lowpass="coverage")
+
+
 def _gaussians(inputs, viewmat, K, width, height, backend):
     return rasterize_gaussians(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend)
 
@@ -93,6 +97,11 @@ def _gaussians(inputs, viewmat, K, width, height, backend):
 @pytest.mark.parametrize("n,width,height,where", CASES)
 def test_cuda_surfels_match_reference(n, width, height, where):
     _compare(_surfels, SURFEL_OUTPUTS, n, width, height, where, seed=n % 97, tag="surfels")
+
+
+@pytest.mark.parametrize("n,width,height,where", CASES[1:4])
+def test_cuda_surfels_coverage_lowpass_match_reference(n, width, height, where):
+    _compare(_surfels_coverage, SURFEL_OUTPUTS, n, width, height, where, seed=n % 97, tag="surfels coverage")
 
 
 @pytest.mark.parametrize("n,width,height,where", CASES[:4])

@@ -36,11 +36,11 @@ def _cameras(dtype):
     return views
 
 
-def _render_surfels(scene, view, backend, sh=False):
+def _render_surfels(scene, view, backend, sh=False, lowpass="2dgs"):
     means, quats, scales, opac, colors = scene
     viewmat, K, w, h = view
     return rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
-                             sh_degree=(1 if sh else None), backend=backend)
+                             sh_degree=(1 if sh else None), backend=backend, lowpass=lowpass)
 
 
 def _leaves(scene):
@@ -69,16 +69,20 @@ def _compare(scene, view, render, names, dtype, out_tol, grad_tol):
         assert err < grad_tol, f"d/d{name}: relative error {float(err):.2e}"
 
 
+@pytest.mark.parametrize("lowpass", ["2dgs", "coverage"])
 @pytest.mark.parametrize("view_index", [0, 1, 2])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_host_surfels_equal_reference_float64(seed, view_index):
+def test_host_surfels_equal_reference_float64(seed, view_index, lowpass):
     scene = random_scene(300, seed)
-    _compare(scene, _cameras(torch.float64)[view_index], _render_surfels, SURFEL_OUTPUTS, torch.float64, 1e-10, 1e-8)
+    render = lambda *a: _render_surfels(*a, lowpass=lowpass)  # noqa: E731
+    _compare(scene, _cameras(torch.float64)[view_index], render, SURFEL_OUTPUTS, torch.float64, 1e-10, 1e-8)
 
 
-def test_host_surfels_float32_within_kernel_tolerance():
+@pytest.mark.parametrize("lowpass", ["2dgs", "coverage"])
+def test_host_surfels_float32_within_kernel_tolerance(lowpass):
     scene = random_scene(2000, 3, dtype=torch.float32)
-    _compare(scene, _cameras(torch.float32)[0], _render_surfels, SURFEL_OUTPUTS, torch.float32, 1e-4, 1e-3)
+    render = lambda *a: _render_surfels(*a, lowpass=lowpass)  # noqa: E731
+    _compare(scene, _cameras(torch.float32)[0], render, SURFEL_OUTPUTS, torch.float32, 1e-4, 1e-3)
 
 
 def test_host_surfels_sh_colours_and_densification_gradient():

@@ -223,6 +223,66 @@ def test_gradcheck_sh_colors():
     assert torch.autograd.gradcheck(fn, (means, sh), eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
+def _one_surfel(normal, sigma_px: float, lowpass: str, shift_px: float = 0.0, shift_y_px: float = 0.0):
+    """One surfel (opacity 0.8) at depth 2 whose centre projects (shift_px, shift_y_px) off a pixel
+    centre, both scales sigma_px pixels, oriented by `normal`."""
+    viewmat, K, w, h = camera(f=50.0, w=33, h=33)
+    s = sigma_px * 2.0 / 50.0
+    n = torch.tensor([normal], dtype=torch.float64)
+    mean = torch.tensor([[shift_px * 2.0 / 50.0, shift_y_px * 2.0 / 50.0, 2.0]], dtype=torch.float64)
+    return rasterize_surfels(mean, quat_from_normal(n / n.norm()),
+                             torch.full((1, 2), s, dtype=torch.float64), torch.tensor([0.8], dtype=torch.float64),
+                             torch.ones(1, 3, dtype=torch.float64), viewmat, K, w, h, lowpass=lowpass)
+
+
+def test_coverage_lowpass_leaves_large_face_on_surfels_unchanged():
+    # the filter branch never wins for a face-on surfel wider than the filter: same image exactly
+    for normal in ([0.0, 0.0, -1.0], [0.3, 0.0, -1.0]):
+        a, b = _one_surfel(normal, 3.0, "2dgs"), _one_surfel(normal, 3.0, "coverage")
+        assert torch.equal(a.alpha, b.alpha) and torch.equal(a.depth_median, b.depth_median)
+
+
+def test_coverage_lowpass_edge_on_surfel_covers_nothing():
+    # 2DGS's filter draws an edge-on surfel as a ~1 px blob of its full opacity; scaled by the
+    # projected footprint (zero) it vanishes. The centre sits 1/4 px off a pixel column so that no
+    # pixel ray lies in the surfel's plane (that ray's intersection is undefined).
+    edge_on = [1.0, 0.0, -0.005]  # normal ⟂ the ray to the centre (0.01, 0, 2)
+    blob = _one_surfel(edge_on, 3.0, "2dgs", shift_px=0.25).alpha[..., 0]
+    assert blob[16, 16].item() == pytest.approx(0.8 * math.exp(-0.0625), rel=1e-9)
+    assert blob[16, 18].item() == pytest.approx(0.8 * math.exp(-1.75**2), rel=1e-9)
+    assert _one_surfel(edge_on, 3.0, "coverage", shift_px=0.25).alpha.max().item() == 0.0
+
+
+@pytest.mark.parametrize("sigma_px, old_at_least", [(0.15, 20.0), (0.3, 5.0), (0.5, 1.9)])
+def test_coverage_lowpass_keeps_the_footprint_of_sub_pixel_surfels(sigma_px, old_at_least):
+    # sum of alpha over the pixels, averaged over sub-pixel positions of the centre, against the
+    # integral o 2πσ² of the surfel: 2DGS's filter paints at least an o π blob (5-22x the footprint
+    # of sub-pixel surfels); scaled by k = σ²/(σ² + 1/2) it stays within 1.8x (the max() with the
+    # point-sampled ray-splat branch is what is left above 1)
+    ideal = 0.8 * 2 * math.pi * sigma_px**2
+    ratios = {"coverage": [], "2dgs": []}
+    for lowpass, sx, sy in [(m, x, y) for m in ratios for x in (0, 0.25, 0.5, 0.75) for y in (0, 0.25, 0.5, 0.75)]:
+        r = _one_surfel([0.0, 0.0, -1.0], sigma_px, lowpass, shift_px=sx, shift_y_px=sy)
+        ratios[lowpass].append(r.alpha.sum().item() / ideal)
+    assert 0.9 < sum(ratios["coverage"]) / 16 < 1.8
+    assert sum(ratios["2dgs"]) / 16 > old_at_least
+
+
+def test_gradcheck_coverage_lowpass():
+    # sub-pixel tilted surfels: the scaled filter branch covers most pixels
+    viewmat, K, w, h = camera(f=30.0, w=10, h=9)
+    means, quats, scales, opac, colors = random_scene(4, 5, spread=0.2)
+    scales = scales * 0.15
+    inputs = tuple(t.clone().requires_grad_() for t in (means, quats, scales, opac, colors))
+
+    def fn(m, q, s, o, c):
+        r = rasterize_surfels(m, q, s, o, c, viewmat, K, w, h, near=0.2, lowpass="coverage")
+        return tuple(getattr(r, k) for k in OUTPUTS)
+
+    assert fn(*inputs)[1].max() > 0.05
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
 def test_screen_gradient_is_densification_gradient():
     """means2d.grad equals the gradient w.r.t. a screen-space translation of the surfel."""
     viewmat, K, w, h = camera(f=40.0, w=24, h=20)
@@ -298,6 +358,38 @@ def test_gaussians_single_isotropic_matches_closed_form():
     assert torch.allclose(r.depth_expected[inside], torch.full_like(r.depth_expected[inside], d))
     n = r.normal[16, 16] / r.alpha[16, 16]
     assert n.tolist() == pytest.approx([0, 0, -1.0], abs=1e-12)  # flattest axis (z) facing the camera
+
+
+def test_gaussians_antialiased_scales_opacity_by_the_dilation():
+    viewmat, K, w, h = camera(f=50.0, w=32, h=32)
+    one = torch.ones(1, 3, dtype=torch.float64)
+
+    def render(scales, antialiased, quat=(1.0, 0, 0, 0)):
+        return rasterize_gaussians(torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64), torch.tensor([quat], dtype=torch.float64),
+                                   torch.tensor([scales], dtype=torch.float64), torch.tensor([0.7], dtype=torch.float64),
+                                   one, viewmat, K, w, h, antialiased=antialiased).alpha[..., 0]
+
+    # isotropic, projected variance 1 px²: same shape, opacity times sqrt(1 / 1.3²)
+    plain, aa = render([0.04, 0.04, 1e-3], False), render([0.04, 0.04, 1e-3], True)
+    torch.testing.assert_close(aa, plain / 1.3, rtol=1e-9, atol=0)
+    # a flat Gaussian seen edge-on (its thin axis across the view): 3DGS draws a line (σ 0.55 px) of
+    # nearly full opacity, the compensated one keeps only the sliver its true width covers
+    edge_on = (math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0)  # thin z axis turned onto x
+    line, sliver = render([0.1, 0.1, 1e-5], False, edge_on), render([0.1, 0.1, 1e-5], True, edge_on)
+    assert line.max() > 0.4 and sliver.max() < 0.01  # the centre is 0.5 px from the nearest pixel centres
+
+
+def test_gaussians_gradcheck_antialiased():
+    viewmat, K, w, h = camera(f=30.0, w=9, h=8)
+    means, quats, _, opac, colors = random_scene(3, 12, spread=0.3)
+    scales = torch.tensor([[0.2, 0.15, 0.02], [0.1, 0.25, 0.01], [0.18, 0.2, 0.05]], dtype=torch.float64) * 0.2
+    inputs = tuple(t.clone().requires_grad_() for t in (means, quats, scales, opac, colors))
+
+    def fn(m, q, s, o, c):
+        r = rasterize_gaussians(m, q, s, o, c, viewmat, K, w, h, antialiased=True)
+        return r.rgb, r.alpha, r.normal, r.depth_expected
+
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
 def test_gaussians_covariance_input_equals_quats_scales():
@@ -386,6 +478,8 @@ def test_bad_input_other_arguments():
         rasterize_surfels(**args, background=torch.zeros(4))
     with pytest.raises(ValueError, match="near/far"):
         rasterize_surfels(**args, near=1.0, far=0.5)
+    with pytest.raises(ValueError, match="lowpass: expected one of"):
+        rasterize_surfels(**args, lowpass="mip")
     with pytest.raises(ValueError, match="backend: expected one of"):
         rasterize_surfels(**args, backend="opengl")
     with pytest.raises(ValueError, match="backend='cuda'"):

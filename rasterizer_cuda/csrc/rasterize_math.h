@@ -20,8 +20,8 @@ constexpr double MAX_ALPHA = 0.99;               // alpha = min(MAX_ALPHA, opaci
 constexpr double TRANSMITTANCE_THRESHOLD = 1e-4; // stop before the splat that would push T below this
 constexpr double MEDIAN_TRANSMITTANCE = 0.5;     // median depth: last splat composited while T > 0.5
 constexpr int MAX_FEATURES = 16;                 // per-splat features (colour channels + 3 normal)
-constexpr int MAX_PARAMS = 12;                   // per-splat pair parameters (surfel: A, B, C, T_w)
-constexpr int SURFEL_PARAMS = 12;
+constexpr int MAX_PARAMS = 13;                   // per-splat pair parameters (surfel: A, B, C, T_w, filter offset)
+constexpr int SURFEL_PARAMS = 13;
 constexpr int GAUSSIAN_PARAMS = 4;
 constexpr int TILE_SIZE = 16;                    // CUDA block = one 16x16 tile
 
@@ -78,13 +78,14 @@ R2D_HD uint64_t pair_key(int tile, float depth) {
     return (uint64_t(uint32_t(tile)) << 32) | uint64_t(bits.u);
 }
 
-// surfel_math.surfel_rho_depth: rho = min(u²+v², 2|d|²) and the depth z at pixel offset (dx, dy);
-// params = A, B, C, T_w (p = A + dx B + dy C; (u, v) = p_xy / p_z).
+// surfel_math.surfel_rho_depth: rho = min(u²+v², 2|d|² + offset) and the depth z at pixel offset
+// (dx, dy); params = A, B, C, T_w, offset (p = A + dx B + dy C; (u, v) = p_xy / p_z; offset = the
+// low-pass filter's -2 ln k of surfel_math.filter_offset, 0 for 2DGS's filter).
 template <typename T> R2D_HD void surfel_rho_depth(const T* q, T dx, T dy, T& rho, T& z, bool& use3d) {
     const T px = q[0] + dx * q[3] + dy * q[6];
     const T py = q[1] + dx * q[4] + dy * q[7];
     const T pz = q[2] + dx * q[5] + dy * q[8];
-    const T rho2d = T(2) * (dx * dx + dy * dy);
+    const T rho2d = T(2) * (dx * dx + dy * dy) + q[12];
     use3d = (px * px + py * py <= rho2d * pz * pz) && (pz != T(0));
     if (use3d) {
         const T u = px / pz, v = py / pz;
@@ -101,6 +102,7 @@ template <typename T>
 R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
     if (!use3d) {
         g_q[11] += g_z;
+        g_q[12] += g_rho;
         g_dx = T(4) * dx * g_rho;
         g_dy = T(4) * dy * g_rho;
         return;

@@ -63,6 +63,16 @@ def project_gaussians(
     return torch.stack([x, y], dim=-1), conic, torch.stack([sxx, sxy, syy], dim=-1), z
 
 
+def antialias_compensation(cov2d: Tensor, eps2d: float) -> Tensor:
+    """[N] Mip-Splatting's 2D-filter opacity factor sqrt(det Σ / det(Σ + eps2d I)) (gsplat
+    rasterize_mode="antialiased"), from the dilated covariance (xx, xy, yy) [N,3]: the dilation then
+    keeps each Gaussian's integrated opacity instead of widening thin or sub-pixel ones."""
+    sxx, sxy, syy = cov2d.unbind(-1)
+    det_blur = (sxx * syy - sxy * sxy).clamp_min(1e-30)
+    det_orig = (sxx - eps2d) * (syy - eps2d) - sxy * sxy
+    return (det_orig / det_blur).clamp_min(0).sqrt()
+
+
 def gaussian_bounds(cov2d: Tensor, center: Tensor, opacities: Tensor, width: int, height: int) -> tuple[Tensor, Tensor]:
     """Exact screen box [N,4] (xmin, xmax, ymin, ymax) of the ellipse rho <= 2 ln(255 o) and the
     radius [N] (int) in pixels; float64, no gradient, widened by a hair against rounding."""

@@ -13,8 +13,9 @@ from torch import Tensor
 from .binning import bin_splats, tile_chunks
 from .common import ALPHA_THRESHOLD, opacity_cutoff_sq, splat_colors
 from .composite import composite, splat_alpha
-from .gaussian_math import flattest_axis, gaussian_bounds, gaussian_covariance, gaussian_rho_depth, project_gaussians
-from .surfel_math import facing_normal, intersection_planes, projected_center, surfel_bounds, surfel_rho_depth, surfel_transform
+from .gaussian_math import antialias_compensation, flattest_axis, gaussian_bounds, gaussian_covariance, gaussian_rho_depth, project_gaussians
+from .surfel_math import (facing_normal, filter_offset, intersection_planes, projected_center, surfel_bounds,
+                          surfel_rho_depth, surfel_transform)
 
 TILE_SIZE = 4  # 4x4 tiles: fewest wasted splat-pixel pairs on a CPU (16x16 is the CUDA block)
 PAIR_BUDGET = 1 << 18  # splat-pixel pairs evaluated per chunk
@@ -114,19 +115,22 @@ def render_surfels(
     near: float,
     far: float,
     tiles: TileFn = rasterize_tiles,
+    lowpass: str = "2dgs",
 ) -> dict[str, Tensor]:
     """2DGS surfel rendering; see `rasterizer_cuda.api.rasterize_surfels` for the outputs. `tiles`
-    is the tile rasterizer (this reference, or a compiled backend with the same signature)."""
+    is the tile rasterizer (this reference, or a compiled backend with the same signature),
+    `lowpass` the filter of `surfel_math.filter_offset`."""
     T, normal_world = surfel_transform(means, quats, scales, viewmat, K)
     z_center = T[:, 2, 2]
     visible = _in_depth_range(z_center.detach(), opacities.detach(), near, far)
     T = torch.where(visible[:, None, None], T, torch.eye(3, dtype=T.dtype, device=T.device).expand_as(T))
     xc, yc = projected_center(T)
-    box, radius = surfel_bounds(T, opacities, width, height)
+    offset = filter_offset(T, xc, yc, lowpass)
+    box, radius = surfel_bounds(T, opacities, offset, width, height)
     screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device,
                                 requires_grad=torch.is_grad_enabled())
     a, b, c = intersection_planes(T, xc, yc, screen_offset)
-    pair_params = torch.cat([a, b, c, T[:, 2]], dim=1)
+    pair_params = torch.cat([a, b, c, T[:, 2], offset[:, None]], dim=1)
     rgb = splat_colors(colors, sh_degree, means, viewmat)
     normal = facing_normal(normal_world, means, viewmat)
     feats = torch.cat([rgb, normal], dim=1)
@@ -157,11 +161,14 @@ def render_gaussians(
     far: float,
     eps2d: float,
     tiles: TileFn = rasterize_tiles,
+    antialiased: bool = False,
 ) -> dict[str, Tensor]:
     """3D-Gaussian (EWA) rendering; see `rasterizer_cuda.api.rasterize_gaussians`."""
     if covars is None:
         covars = gaussian_covariance(quats, scales)
     center, conic, cov2d, z = project_gaussians(means, covars, viewmat, K, width, height, eps2d)
+    if antialiased:
+        opacities = opacities * antialias_compensation(cov2d, eps2d)
     visible = _in_depth_range(z.detach(), opacities.detach(), near, far)
     box, radius = gaussian_bounds(cov2d, center, opacities, width, height)
     pair_params = torch.cat([conic, z[:, None]], dim=1)

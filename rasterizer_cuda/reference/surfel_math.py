@@ -6,6 +6,12 @@ homogeneous pixels (x w, y w, w), w = camera z (2DGS `compute_transmat`). Pixels
 coordinates relative to the projected centre (accuracy in float32), and the ray-plane intersection
 of 2DGS (k = x T_w - T_u, l = y T_w - T_v, p = k x l, (u, v) = p_xy / p_z) is written as the linear
 form p = A + dx B + dy C with A = T_u' x T_v', B = T_v' x T_w, C = T_w x T_u'.
+
+The low-pass filter (paper Eq. 11) is 2DGS's max(G(u, v), exp(-|d|²)) ("2dgs"), or the same filter
+scaled to the surfel's projected footprint ("coverage"): k exp(-|d|²) with k = sqrt(det Σ / det(Σ + sI)),
+Σ = J Jᵀ the screen covariance of the surfel at its centre (J = d(pixel)/d(u, v)) and s = 1/2 px² the
+filter's variance (Mip-Splatting's 2D filter factor). A surfel seen edge-on then covers (almost) no
+pixels instead of a ~1 px blob, so silhouettes are not dilated.
 """
 
 from __future__ import annotations
@@ -14,6 +20,10 @@ import torch
 from torch import Tensor
 
 from .common import opacity_cutoff_sq, quat_to_rotmat
+
+LOWPASS_MODES = ("2dgs", "coverage")
+FILTER_VARIANCE = 0.5  # px²: exp(-|d|²) = exp(-|d|² / (2 s)) (2DGS FilterInvSquare = 2)
+MIN_FOOTPRINT = 1e-10  # px⁴ floor of det Σ: an exactly edge-on surfel gets k ~ 1e-5, below any alpha
 
 
 def surfel_transform(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
@@ -55,11 +65,27 @@ def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor
     return torch.linalg.cross(tu, tv), torch.linalg.cross(tv, tw), torch.linalg.cross(tw, tu)
 
 
-def surfel_bounds(T: Tensor, opacities: Tensor, width: int, height: int) -> tuple[Tensor, Tensor]:
+def filter_offset(T: Tensor, xc: Tensor, yc: Tensor, lowpass: str) -> Tensor:
+    """[N] exponent offset -2 ln k of the low-pass branch (rho_filter = 2|d|² + offset): 0 for "2dgs",
+    ln det(Σ + sI) - ln det Σ for "coverage" (see the module docstring)."""
+    if lowpass == "2dgs":
+        return torch.zeros_like(xc)
+    w = T[:, 2, 2]
+    j00 = (T[:, 0, 0] - xc * T[:, 2, 0]) / w
+    j01 = (T[:, 0, 1] - xc * T[:, 2, 1]) / w
+    j10 = (T[:, 1, 0] - yc * T[:, 2, 0]) / w
+    j11 = (T[:, 1, 1] - yc * T[:, 2, 1]) / w
+    det_sigma = (j00 * j11 - j01 * j10) ** 2
+    trace = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11
+    s = FILTER_VARIANCE
+    return torch.log(det_sigma + s * trace + s * s) - torch.log(det_sigma + MIN_FOOTPRINT)
+
+
+def surfel_bounds(T: Tensor, opacities: Tensor, offset: Tensor, width: int, height: int) -> tuple[Tensor, Tensor]:
     """Screen box (xmin, xmax, ymin, ymax) [N,4] in pixels and radius [N] (int) of each surfel.
 
     The box covers the exact projection of the ellipse u²+v² <= c² (dual conic of 2DGS
-    `compute_aabb`, in centre-relative coordinates) and the low-pass disk 2|x-c|² <= c², with the
+    `compute_aabb`, in centre-relative coordinates) and the low-pass disk 2|x-c|² + offset <= c², with the
     opacity-aware cutoff c² = 2 ln(255 o): every pixel where alpha can reach 1/255 lies inside.
     Where the ellipse crosses the camera plane (its projection is unbounded) the box is the image.
     Computed in float64 without gradient; widened by a hair so that rounding never cuts a pixel.
@@ -79,7 +105,7 @@ def surfel_bounds(T: Tensor, opacities: Tensor, width: int, height: int) -> tupl
         by = (f * tv * tw).sum(-1)
         hx = (bx**2 - (f * tu * tu).sum(-1)).clamp_min(0).sqrt()
         hy = (by**2 - (f * tv * tv).sum(-1)).clamp_min(0).sqrt()
-        rf = (cut2.clamp_min(0) / 2).sqrt()
+        rf = ((cut2 - offset.detach().double()).clamp_min(0) / 2).sqrt()
         pad = 1e-3 + 1e-6 * (hx + hy)
         xmin = xc + torch.minimum(bx - hx, -rf) - pad
         xmax = xc + torch.maximum(bx + hx, rf) + pad
@@ -99,18 +125,18 @@ def surfel_bounds(T: Tensor, opacities: Tensor, width: int, height: int) -> tupl
 def surfel_rho_depth(params: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Tensor]:
     """Gaussian exponent rho (G = exp(-rho/2)) and depth z at centre-relative pixel offsets.
 
-    `params` [..., 12] holds A, B, C, T_w per surfel, `dx`, `dy` the pixel offsets. rho = min(u²+v²,
-    2|dx|²): the ray-splat intersection (paper Eq. 8-10) or the object-space low-pass filter
-    (Eq. 11). z is the camera depth of the intersection; where the filter wins (sub-pixel or
+    `params` [..., 13] holds A, B, C, T_w and the filter offset per surfel, `dx`, `dy` the pixel
+    offsets. rho = min(u²+v², 2|d|² + offset): the ray-splat intersection (paper Eq. 8-10) or the
+    low-pass filter (Eq. 11, `filter_offset`). z is the camera depth of the intersection; where the filter wins (sub-pixel or
     edge-on surfels, whose intersection can be arbitrarily far) it is the centre depth T_w.z.
     Branch choices are float masks without gradient (fast backward on CPU, no NaN through the
     unused branch).
     """
-    a, b, c, tw = params[..., 0:3], params[..., 3:6], params[..., 6:9], params[..., 9:12]
+    a, b, c, tw, offset = params[..., 0:3], params[..., 3:6], params[..., 6:9], params[..., 9:12], params[..., 12]
     px = a[..., 0] + dx * b[..., 0] + dy * c[..., 0]
     py = a[..., 1] + dx * b[..., 1] + dy * c[..., 1]
     pz = a[..., 2] + dx * b[..., 2] + dy * c[..., 2]
-    rho2d = 2.0 * (dx * dx + dy * dy)
+    rho2d = 2.0 * (dx * dx + dy * dy) + offset
     with torch.no_grad():
         use3d = ((px * px + py * py <= rho2d * pz * pz) & (pz != 0)).to(dx.dtype)
     pz_safe = pz * use3d + (1.0 - use3d)

@@ -67,6 +67,7 @@ class Sugar2DModelConfig(ModelConfig):
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
     background_mode: Literal["auto", "fixed", "random"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "auto" = random iff the scene has masks, else fixed
+    surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # 2DGS Eq. 11 filter as is, or scaled by the surfel's footprint (rasterize_surfels lowpass)
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
     mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
@@ -270,7 +271,8 @@ class Sugar2DModel(Model):
                       if self.training else self.background)
         out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
                                 sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
-                                background=background, near=self.config.near_plane, far=self.config.far_plane)
+                                background=background, near=self.config.near_plane, far=self.config.far_plane,
+                                lowpass=self.config.surfel_lowpass)
         r = self.config.depth_ratio
         surf_depth = (1 - r) * out.depth_expected + r * out.depth_median
         depth_normal = normal_from_depth(surf_depth, viewmat, K) * out.alpha.detach()
