@@ -1,5 +1,6 @@
 """Stage 2 trains on the same background as stage 1: fixed, or a random colour per step shared by
-the render and the target (composited by the scene mask)."""
+the render and the target (composited by the scene mask); its `antialiased` switch reaches the
+Gaussian renderer."""
 
 from __future__ import annotations
 
@@ -15,14 +16,14 @@ from tests.helpers import grid_plane, look_at_c2w_gl
 W, H = 24, 18
 
 
-def _model(tmp_path, mode: str):
+def _model(tmp_path, mode: str, **overrides):
     v, f = grid_plane(6, 0.0, -0.5, 0.5)
     mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f))
     mesh.vertex_colors = o3d.utility.Vector3dVector(np.full((len(v), 3), 0.6))
     path = tmp_path / "mesh.ply"
     o3d.io.write_triangle_mesh(str(path), mesh)
     meta = {"dataparser_transform": np.eye(4)[:3], "dataparser_scale": 1.0, "camera_centers": np.array([[0.0, 0.0, 3.0]])}
-    return RefineModelConfig(mesh=path, background_mode=mode).setup(
+    return RefineModelConfig(mesh=path, background_mode=mode, **overrides).setup(
         scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata=meta)
 
 
@@ -59,3 +60,13 @@ def test_auto_background_follows_the_masks(tmp_path):
     model.train()
     out = model.get_outputs(_camera())
     assert torch.equal(out["background"], model.background)
+
+
+def test_antialiased_reaches_the_renderer(tmp_path):
+    # the bound Gaussians are thin and sub-pixel here: the compensated opacity covers less
+    alpha = {}
+    for on in (False, True):
+        model = _model(tmp_path, "fixed", antialiased=on)
+        model.eval()
+        alpha[on] = float(model.get_outputs_for_camera(_camera())["accumulation"].sum())
+    assert 0 < alpha[True] < 0.9 * alpha[False]

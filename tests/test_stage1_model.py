@@ -141,6 +141,19 @@ def test_outputs_for_the_viewer_and_eval():
     assert {"img", "normal", "depth", "distortion"} <= set(images)
 
 
+def test_surfel_lowpass_reaches_the_renderer():
+    # sub-pixel surfels: 2DGS's filter paints each as a ~1 px blob, the footprint-scaled one does not
+    alpha = {}
+    for lowpass in ("2dgs", "coverage"):
+        model = _model(surfel_lowpass=lowpass)
+        with torch.no_grad():
+            model.gauss_params["scales"].sub_(4.0)
+            model.gauss_params["opacities"].fill_(2.0)
+        model.eval()
+        alpha[lowpass] = float(model.get_outputs_for_camera(_cameras()[0:1])["accumulation"].sum())
+    assert alpha["coverage"] < 0.5 * alpha["2dgs"]
+
+
 def test_random_background_renders_and_targets_the_same_colour():
     """Training with a random background: empty pixels render the step's colour and the target takes it
     outside the mask; inside the mask and at eval the image and the fixed background are used."""
