@@ -9,7 +9,8 @@ Four measurements behind the "erosion" and DBSCAN notes in RESULTS.md:
    rendered alpha area over mask area, and pixels with alpha >= 0.5 outside the mask / mask pixels
    with alpha < 0.5, per scale and per low-pass filter (`--lowpass`);
 4. DBSCAN pruning (supplementary §2) applied to the run's final surfels, on the raw centres and on
-   the centres merged per voxel of the median surfel size: surfels outside the largest cluster.
+   the centres merged per voxel of the median surfel size: surfels outside the largest cluster, and
+   how many of those (merged rule) lie on the GT surface.
 
   python benchmarks/diag_surface_offset.py --run RUN --mesh MESH.ply --scene outputs/bench_stage1/bunny
   python benchmarks/diag_surface_offset.py --vertices MESH.ply [MESH.ply ...] --scene SCENE   # vertices only
@@ -62,14 +63,21 @@ def vertex_offsets(paths: list, scene_sdf: o3d.t.geometry.RaycastingScene) -> di
     return out
 
 
-def dbscan_removals(run: Path) -> dict:
+def dbscan_removals(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
+    """Surfels DBSCAN would remove from the run's final surfels, and the share of those (merged
+    rule) lying within 0.01 / 0.03 of the GT surface (real surface, not floaters)."""
     g = _surfels(run)
     means = g["means"].numpy()
     voxel = clone_merge_voxel(g["scales"])
     raw, eps_raw = dbscan_keep_mask(means)
     merged, eps_merged = dbscan_keep_mask(means, voxel=voxel)
+    tr = json.loads((run / "dataparser_transforms.json").read_text())
+    removed = to_original_frame(means[~merged], np.asarray(tr["transform"]), float(tr["scale"]))
+    sdf = np.abs(scene_sdf.compute_signed_distance(o3d.core.Tensor(removed.astype(np.float32))).numpy())
     return {"surfels": int(len(means)), "raw_removed": int((~raw).sum()), "raw_eps": eps_raw, "voxel": voxel,
-            "merged_removed": int((~merged).sum()), "merged_eps": eps_merged}
+            "merged_removed": int((~merged).sum()), "merged_eps": eps_merged,
+            "merged_removed_within_0.01_of_gt": float((sdf < 0.01).mean()) if len(sdf) else 0.0,
+            "merged_removed_within_0.03_of_gt": float((sdf < 0.03).mean()) if len(sdf) else 0.0}
 
 
 def offset_mesh_scores(mesh_path: Path, gt: o3d.geometry.TriangleMesh, offsets: list) -> list:
@@ -142,7 +150,7 @@ def main() -> None:
     result = {"surfels": surfel_offsets(args.run, sdf_scene),
               "offset_mesh": offset_mesh_scores(args.mesh, gt, args.offsets),
               "gt_surfel_dilation": dilation(),
-              "dbscan": dbscan_removals(args.run)}
+              "dbscan": dbscan_removals(args.run, sdf_scene)}
     print(json.dumps(result, indent=1))
 
 
