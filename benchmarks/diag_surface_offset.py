@@ -42,10 +42,14 @@ def _surfels(run: Path) -> dict:
     return {k.split(".")[-1]: v for k, v in state.items() if "gauss_params" in k}
 
 
-def surfel_offsets(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
-    g = _surfels(run)
+def _scene_frame(run: Path, means: np.ndarray) -> np.ndarray:
+    """Surfel centres from nerfstudio's frame back to the scene's (GT) frame."""
     tr = json.loads((run / "dataparser_transforms.json").read_text())
-    means = to_original_frame(g["means"].numpy(), np.asarray(tr["transform"]), float(tr["scale"]))
+    return to_original_frame(means, np.asarray(tr["transform"]), float(tr["scale"]))
+
+
+def surfel_offsets(run: Path, g: dict, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
+    means = _scene_frame(run, g["means"].numpy())
     opacity = torch.sigmoid(g["opacities"][:, 0]).numpy()
     sdf = scene_sdf.compute_signed_distance(o3d.core.Tensor(means.astype(np.float32))).numpy()
     near = np.abs(sdf) < 0.1
@@ -63,16 +67,14 @@ def vertex_offsets(paths: list, scene_sdf: o3d.t.geometry.RaycastingScene) -> di
     return out
 
 
-def dbscan_removals(run: Path, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
+def dbscan_removals(run: Path, g: dict, scene_sdf: o3d.t.geometry.RaycastingScene) -> dict:
     """Surfels DBSCAN would remove from the run's final surfels, and the share of those (merged
     rule) lying within 0.01 / 0.03 of the GT surface (real surface, not floaters)."""
-    g = _surfels(run)
     means = g["means"].numpy()
     voxel = clone_merge_voxel(g["scales"])
     raw, eps_raw = dbscan_keep_mask(means)
     merged, eps_merged = dbscan_keep_mask(means, voxel=voxel)
-    tr = json.loads((run / "dataparser_transforms.json").read_text())
-    removed = to_original_frame(means[~merged], np.asarray(tr["transform"]), float(tr["scale"]))
+    removed = _scene_frame(run, means[~merged])
     sdf = np.abs(scene_sdf.compute_signed_distance(o3d.core.Tensor(removed.astype(np.float32))).numpy())
     return {"surfels": int(len(means)), "raw_removed": int((~raw).sum()), "raw_eps": eps_raw, "voxel": voxel,
             "merged_removed": int((~merged).sum()), "merged_eps": eps_merged,
@@ -147,10 +149,11 @@ def main() -> None:
         return
     if args.run is None or args.mesh is None:
         ap.error("--run and --mesh are required (or --vertices)")
-    result = {"surfels": surfel_offsets(args.run, sdf_scene),
+    surfels = _surfels(args.run)  # the checkpoint, read once
+    result = {"surfels": surfel_offsets(args.run, surfels, sdf_scene),
               "offset_mesh": offset_mesh_scores(args.mesh, gt, args.offsets),
               "gt_surfel_dilation": dilation(),
-              "dbscan": dbscan_removals(args.run, sdf_scene)}
+              "dbscan": dbscan_removals(args.run, surfels, sdf_scene)}
     print(json.dumps(result, indent=1))
 
 
