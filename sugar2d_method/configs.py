@@ -111,7 +111,7 @@ sugar2d_ni = _variant("sugar2d-ni", "Table 2: 2DGS + normal init (SfM surfels or
                       stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True})
 sugar2d_np = _variant("sugar2d-np", "Table 2: 2DGS + normal init + normal prior loss.",
                       stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True, "lambda_normal_prior": 0.1})
-sugar2d_coarse = _variant("sugar2d-coarse", "Table 2: full stage 1 (+ depth init, DBSCAN pruning), its TSDF mesh, no refinement.",
+sugar2d_coarse = _variant("sugar2d-coarse", "Table 2: full stage 1 (+ depth init, DBSCAN pruning unless masks composite the background), its TSDF mesh, no refinement.",
                           stop_after_stage1=True)
 # Table 3: refinement variants (relaxed 3D is sugar2d itself)
 sugar2d_strict2d = _variant("sugar2d-strict2d", "Table 3: refinement with strict 2D surfels on the triangles.",

@@ -7,6 +7,7 @@ parameter groups *before* a checkpoint is loaded, then model, optimizers and sch
 from __future__ import annotations
 
 import copy
+from typing import Optional
 
 import numpy as np
 import pytest
@@ -30,13 +31,13 @@ def _cameras() -> Cameras:
                    width=W, height=H, camera_type=CameraType.PERSPECTIVE)
 
 
-def _model(seed: int = 0, **overrides):
+def _model(seed: int = 0, metadata: Optional[dict] = None, **overrides):
     g = torch.Generator().manual_seed(seed)
     xyz = torch.randn(150, 3, generator=g) * 0.5
     rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
-    cfg = Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0, dbscan=True,
-                             **overrides)
-    return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata={},
+    cfg = Sugar2DModelConfig(**{"init_depth_samples": False, "init_normals": False, "lambda_normal_prior": 0.0,
+                                "dbscan": True, **overrides})
+    return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata=metadata or {},
                      seed_points=(xyz, rgb))
 
 
@@ -152,6 +153,19 @@ def test_surfel_lowpass_reaches_the_renderer():
         model.eval()
         alpha[lowpass] = float(model.get_outputs_for_camera(_cameras()[0:1])["accumulation"].sum())
     assert alpha["coverage"] < 0.5 * alpha["2dgs"]
+
+
+def test_dbscan_runs_unless_masks_composite_a_random_background():
+    def prunes(model) -> bool:
+        return any(cb.func == model.dbscan_prune for cb in _callbacks(model, _setup(model)))
+
+    masked = {"has_masks": True}
+    assert prunes(_model()) and prunes(_model(metadata={"has_masks": False}))  # unmasked: the paper's pruning
+    assert prunes(_model(metadata=masked, background_mode="fixed"))  # masks do not reach the target
+    assert not prunes(_model(metadata=masked))  # "auto" background on a masked scene is random
+    assert not prunes(_model(metadata=masked, background_mode="random"))
+    assert prunes(_model(metadata=masked, dbscan_with_masks=True))
+    assert not prunes(_model(dbscan=False))
 
 
 def test_random_background_renders_and_targets_the_same_colour():

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sugar2d_method.stage1.pruning import dbscan_keep_mask
+from sugar2d_method.stage1.pruning import dbscan_applies, dbscan_keep_mask
 
 
 def test_dbscan_keeps_the_surface_and_drops_islands():
@@ -44,3 +44,12 @@ def test_clone_clumps_fragment_raw_dbscan_but_not_the_merged_one():
     assert eps > 0.05
     assert merged[:7500].mean() > 0.97
     assert not merged[7500:].any()
+
+
+def test_dbscan_applies_unless_masks_composite_a_random_background():
+    assert dbscan_applies(True, False, random_background=False, has_masks=False)
+    assert dbscan_applies(True, False, random_background=True, has_masks=False)  # random colour, nothing composited
+    assert dbscan_applies(True, False, random_background=False, has_masks=True)
+    assert not dbscan_applies(True, False, random_background=True, has_masks=True)
+    assert dbscan_applies(True, True, random_background=True, has_masks=True)
+    assert not dbscan_applies(False, True, random_background=False, has_masks=False)

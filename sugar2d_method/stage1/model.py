@@ -35,7 +35,7 @@ from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfel
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
 from .background import step_background, training_target, uses_random_background
-from .pruning import clone_merge_voxel, dbscan_keep_mask
+from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
 PARAM_NAMES = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
@@ -59,6 +59,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_opacity: float = 0.1  # 2DGS initial opacity
     sh_degree: int = 3  # 2DGS SH degree, raised by one every 1k of 30k iterations
     dbscan: bool = True  # supplementary §2: DBSCAN pruning of floaters
+    dbscan_with_masks: bool = False  # also prune when masks composite a random background (floaters already cost photometric loss there; stage1/pruning.py)
     dbscan_k: int = 4  # k-NN and DBSCAN min_samples (supplementary §2)
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
     dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
@@ -127,7 +128,13 @@ class Sugar2DModel(Model):
         self.density_stats = DensityStats(n)
         self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
-        self.random_background = uses_random_background(self.config.background_mode, self.kwargs.get("metadata") or {})
+        metadata = self.kwargs.get("metadata") or {}
+        self.random_background = uses_random_background(self.config.background_mode, metadata)
+        self.dbscan_active = dbscan_applies(self.config.dbscan, self.config.dbscan_with_masks, self.random_background,
+                                            bool(metadata.get("has_masks", False)))
+        if self.config.dbscan and not self.dbscan_active:
+            CONSOLE.log("sugar2d: DBSCAN pruning skipped: the masks composite a random background "
+                        "(--pipeline.model.dbscan-with-masks True runs it anyway)")
         self.step = 0
         self.extent = 1.0
         self.optimizers: Dict[str, torch.optim.Optimizer] = {}
@@ -198,7 +205,7 @@ class Sugar2DModel(Model):
             TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], self.step_cb, args=[attrs.optimizers]),
             TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.density_step),
         ]
-        if self.config.dbscan:
+        if self.dbscan_active:
             callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.dbscan_prune,
                                               iters=(self.schedule.dbscan_at,)))
         if self.config.mesh_after_train and attrs.pipeline is not None and trainer is not None:

@@ -10,6 +10,13 @@ clusters (on a 1000-step bunny run: 96% of the surfels outside the largest one).
 the centres are first merged per voxel of that size (their mean), DBSCAN runs on the merged points
 with the same k-NN rule, and each surfel takes its voxel's label. The model passes the median surfel
 size (a property of the model, not of the scene).
+
+Masked scenes: where the scene masks composite the training target over a random background (the
+"auto" background on a masked scene), a surfel in empty space covers pixels whose colour changes
+every step, so the photometric loss already removes floaters. DBSCAN's "largest cluster" rule then
+mostly removes real surface that few views see, which gaps wider than eps cut off from the main
+cloud (two synthetic scenes, `benchmarks/RESULTS.md`, sixth session). `dbscan_applies` therefore
+skips it there unless `dbscan_with_masks` asks for it; unmasked captures keep the paper's pruning.
 """
 
 from __future__ import annotations
@@ -32,6 +39,12 @@ def _largest_cluster(points: np.ndarray, k: int, percentile: float) -> tuple[np.
     if len(clustered) == 0:
         return np.ones(len(points), dtype=bool), eps
     return labels == np.bincount(clustered).argmax(), eps
+
+
+def dbscan_applies(enabled: bool, with_masks: bool, random_background: bool, has_masks: bool) -> bool:
+    """Whether the DBSCAN prune runs: when `enabled`, unless masks composite a random background
+    (see the module note) and `with_masks` is off."""
+    return enabled and (with_masks or not (random_background and has_masks))
 
 
 def clone_merge_voxel(log_scales: torch.Tensor) -> float:
