@@ -218,8 +218,9 @@ class RefineModel(Model):
                                       width, height, antialiased=self.config.antialiased, **common)
             distortion = None
         outputs = {"rgb": out.rgb if self.training else out.rgb.clamp(0, 1), "accumulation": out.alpha,
-                   "depth": out.depth_median, "expected_depth": out.depth_expected,
-                   "normal": _normal_image(out.normal.detach())}
+                   "depth": out.depth_median, "expected_depth": out.depth_expected}
+        if not (self.training and torch.is_grad_enabled()):  # display image: eval, viewer; not read by the losses
+            outputs["normal"] = _normal_image(out.normal.detach())
         if distortion is not None:
             outputs["distortion"] = distortion
         if self.training:

@@ -289,10 +289,10 @@ class Sugar2DModel(Model):
             "accumulation": out.alpha,
             "depth": out.depth_median,
             "expected_depth": out.depth_expected,
-            "normal": _normal_image(out.normal.detach()),
-            "depth_normal": _normal_image(depth_normal.detach()),
             "distortion": out.distortion,
         }
+        if not (self.training and torch.is_grad_enabled()):  # display images: eval, viewer; not read by the losses
+            outputs.update(normal=_normal_image(out.normal.detach()), depth_normal=_normal_image(depth_normal.detach()))
         if self.training:
             self._last_render = (out.means2d, out.radii, width, height)
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
