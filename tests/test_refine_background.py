@@ -70,3 +70,19 @@ def test_antialiased_reaches_the_renderer(tmp_path):
         model.eval()
         alpha[on] = float(model.get_outputs_for_camera(_camera())["accumulation"].sum())
     assert 0 < alpha[True] < 0.9 * alpha[False]
+
+
+def test_normal_vertex_motion_keeps_vertices_on_their_normals(tmp_path):
+    free, normal = _model(tmp_path, "fixed"), _model(tmp_path, "fixed", vertex_motion="normal")
+    assert normal.gauss_params["vertex_offsets"].shape == (len(normal.base_vertices), 1)
+    for model in (free, normal):
+        model.train()
+        out = model.get_outputs(_camera())
+        loss = sum(model.get_loss_dict(out, {"image": torch.full((H, W, 3), 90, dtype=torch.uint8)}).values())
+        loss.backward()
+        with torch.no_grad():
+            model.gauss_params["vertex_offsets"].sub_(model.gauss_params["vertex_offsets"].grad.sign())
+    moved = normal.vertices.detach() - normal.base_vertices
+    assert float(moved.norm(dim=-1).max()) > 0
+    torch.testing.assert_close(moved[:, :2], torch.zeros_like(moved[:, :2]))  # the grid lies in z = 0
+    assert float((free.vertices.detach() - free.base_vertices)[:, :2].abs().max()) > 0

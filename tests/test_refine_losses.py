@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from sugar2d_method.refine.binding import face_frames, initial_log_scales
+from sugar2d_method.refine.binding import face_frames, initial_log_scales, vertex_normals
 from sugar2d_method.refine.mesh_losses import laplacian_loss, mesh_topology, normal_consistency_loss
 from sugar2d_method.refine.model import rotmat_to_quat
 from rasterizer_cuda.reference.common import quat_to_rotmat
@@ -41,6 +41,18 @@ def test_centres_follow_their_triangles_and_the_flat_axis_is_the_normal():
     means, R = face_frames(v, f, angle)
     (means.sum() + R[:, :, 2].pow(3).sum()).backward()
     assert v.grad is not None and v.grad.abs().sum() > 0
+
+
+def test_vertex_normals_are_area_weighted_and_unit():
+    # a flat grid: every normal is the plane's; a cube corner: the area-weighted mean of its faces
+    v, f = _grid()
+    n = vertex_normals(v, f)
+    torch.testing.assert_close(n.abs(), torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64).expand_as(n))
+    v = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [0, 1.0, 0], [0, 0, 2.0], [5.0, 5, 5]], dtype=torch.float64)
+    f = torch.tensor([[0, 2, 1], [0, 1, 3], [0, 3, 2]])  # faces of area 0.5, 1, 1 with normals -z, -y, -x
+    n = vertex_normals(v, f)
+    torch.testing.assert_close(n[0], -torch.tensor([2.0, 2.0, 1.0], dtype=torch.float64) / 3)
+    assert float(n[4].norm()) == 0.0  # no faces
 
 
 def test_initial_scales_are_suGaR_inradius():

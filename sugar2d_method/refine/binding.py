@@ -31,6 +31,15 @@ def face_frames(vertices: Tensor, faces: Tensor, angle: Tensor) -> tuple[Tensor,
     return (v0 + v1 + v2) / 3.0, torch.stack([t1, t2, n], dim=-1)
 
 
+def vertex_normals(vertices: Tensor, faces: Tensor) -> Tensor:
+    """Area-weighted unit vertex normals [V,3] (the sum of the incident faces' cross products);
+    zero for a vertex without faces."""
+    v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    cross = torch.linalg.cross(v1 - v0, v2 - v0, dim=-1)
+    acc = torch.zeros_like(vertices).index_add_(0, faces.reshape(-1), cross.repeat_interleave(3, dim=0))
+    return acc / acc.norm(dim=-1, keepdim=True).clamp_min(1e-20)
+
+
 def initial_log_scales(vertices: Tensor, faces: Tensor, thickness: float) -> Tensor:
     """log of (min edge / (2√3), min edge / (2√3), thickness) per face (SuGaR's init, k = 1)."""
     v0, v1, v2 = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]

@@ -39,7 +39,7 @@ from sugar2d_method.stage1.model import _normal_image, _view_matrices, rescale_p
 
 from sugar2d_method.stage1.ply import write_gaussians_ply
 
-from .binding import face_frames, initial_log_scales
+from .binding import face_frames, initial_log_scales, vertex_normals
 from .mesh_losses import MeshTopology, laplacian_loss, mesh_topology, normal_consistency_loss
 
 PARAM_NAMES = ("vertex_offsets", "angles", "scales", "features_dc", "features_rest", "opacities")
@@ -55,6 +55,7 @@ class RefineModelConfig(ModelConfig):
     stage1_run: Optional[Path] = None  # the stage-1 run folder holding stage1_mesh.ply
     mesh: Optional[Path] = None  # or an explicit mesh in the data's original frame (overrides stage1_run)
     target_faces: int = 0  # quadric decimation to this many faces first (0 = keep the mesh as is)
+    vertex_motion: Literal["free", "normal"] = "free"  # SuGaR: vertices move freely; "normal": each along its initial normal only
     thickness: float = 1e-3  # paper: third scale 1e-3 (nerfstudio normalised units), learnable
     lambda_dssim: float = 0.2  # Lp = 0.8 L1 + 0.2 D-SSIM
     lambda_laplacian: float = 5.0  # γ, uniform Laplacian smoothing (paper §2.2)
@@ -129,6 +130,9 @@ class RefineModel(Model):
         extent = scene_extent(torch.as_tensor(metadata.get("camera_centers", np.zeros((1, 3))), dtype=torch.float32))
         self.register_buffer("base_vertices", v0)
         self.register_buffer("faces", faces)
+        if self.config.vertex_motion not in ("free", "normal"):
+            raise ValueError(f"vertex_motion: expected 'free' or 'normal', got {self.config.vertex_motion!r}")
+        self.register_buffer("base_normals", vertex_normals(v0, faces), persistent=False)
         self.register_buffer("vertex_lr_scale", torch.tensor(10.0 * extent / math.sqrt(max(len(v0), 1))))
         self.register_buffer("schedule_total", torch.zeros((), dtype=torch.long))
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
@@ -143,7 +147,7 @@ class RefineModel(Model):
             log_scales = log_scales[:, :2]
         o = self.config.init_opacity
         self.gauss_params = nn.ParameterDict({
-            "vertex_offsets": nn.Parameter(torch.zeros_like(v0)),
+            "vertex_offsets": nn.Parameter(torch.zeros(len(v0), 1 if self.config.vertex_motion == "normal" else 3)),
             "angles": nn.Parameter(torch.tensor([[1.0, 0.0]]).repeat(n_faces, 1)),
             "scales": nn.Parameter(log_scales),
             "features_dc": nn.Parameter((colors - 0.5) / SH_C0),
@@ -158,7 +162,10 @@ class RefineModel(Model):
 
     @property
     def vertices(self) -> Tensor:
-        return self.base_vertices + self.vertex_lr_scale * self.gauss_params["vertex_offsets"]
+        offsets = self.gauss_params["vertex_offsets"]
+        if self.config.vertex_motion == "normal":
+            offsets = offsets * self.base_normals
+        return self.base_vertices + self.vertex_lr_scale * offsets
 
     @property
     def num_points(self) -> int:
@@ -309,4 +316,5 @@ class RefineModel(Model):
                 setattr(self, name, torch.empty_like(state_dict[name], device=getattr(self, name).device))
         out = super().load_state_dict(state_dict, strict=strict, **kwargs)
         self.topology = mesh_topology(self.faces, len(self.base_vertices))
+        self.base_normals = vertex_normals(self.base_vertices, self.faces)
         return out
