@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The main job on the bundled default scene (called by `./run.sh demo` inside the project venv).
-# Without a GPU the run is CPU-sized (ITERATIONS, default 1000, at full resolution, ~12 min on
+# Without a GPU the run is CPU-sized (ITERATIONS, default 800, at full resolution, 10-13 min on
 # 2 cores); with CUDA it is the paper's 30k iterations.
 set -euo pipefail
 SCENE=${SCENE:-demo/bunny}
@@ -15,7 +15,7 @@ sugar2d-eval oracle "$SCENE" --json "$SCENE/oracle.json"
 if python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
     ARGS=(--max-num-iterations "${ITERATIONS:-30000}")
 else
-    ARGS=(--max-num-iterations "${ITERATIONS:-1000}" --stop-after-stage1 True)
+    ARGS=(--max-num-iterations "${ITERATIONS:-800}" --stop-after-stage1 True)
 fi
 echo "[demo] training sugar2d stage 1 on $SCENE (${ARGS[*]})"
 ns-train sugar2d --data "$SCENE" --output-dir "$OUT" --vis tensorboard --timestamp demo "${ARGS[@]}"
