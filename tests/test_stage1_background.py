@@ -4,7 +4,8 @@ import torch
 
 import pytest
 
-from sugar2d_method.stage1.background import composite_target, step_background, uses_random_background
+from sugar2d_method.stage1.background import (composite_target, loss_target, mask_boundary_band, step_background,
+                                              uses_random_background)
 
 
 def test_fixed_background_is_returned_unchanged():
@@ -48,3 +49,36 @@ def test_auto_background_is_random_only_for_masked_scenes():
     assert uses_random_background("random", {}) and not uses_random_background("fixed", {"has_masks": True})
     with pytest.raises(ValueError, match="background_mode"):
         uses_random_background("white", {})
+
+
+def test_mask_boundary_band_covers_the_pixels_within_px_of_the_edge():
+    mask = torch.zeros(9, 10, 1, dtype=torch.bool)
+    mask[2:7, 3:8] = True  # a 5x5 square
+    band = mask_boundary_band(mask, 1)[..., 0]
+    want = torch.zeros(9, 10, dtype=torch.bool)
+    want[1:8, 2:9] = True  # one pixel around the square's edge, both sides
+    want[3:6, 4:7] = False  # the inner 3x3 is more than one pixel from the outside
+    assert torch.equal(band, want)
+    assert mask_boundary_band(mask, 2)[..., 0].sum() > band.sum()
+    assert not mask_boundary_band(mask, 0).any()
+    assert not mask_boundary_band(torch.ones(5, 5, 1), 1).any()  # no edge inside the image
+
+
+def test_loss_target_hands_the_band_to_the_render_only_under_a_random_background():
+    mask = torch.zeros(8, 8, 1)
+    mask[2:6, 2:6] = 1
+    image = torch.full((8, 8, 3), 0.25)
+    render = torch.rand(8, 8, 3, requires_grad=True)
+    bg = torch.tensor([0.9, 0.1, 0.5])
+    batch, outputs = {"image": image, "mask": mask}, {"rgb": render, "background": bg}
+    target = loss_target(batch, outputs, torch.zeros(3), True, "cpu", 1)
+    band = mask_boundary_band(mask, 1)
+    assert torch.equal(target[band[..., 0]], render.detach()[band[..., 0]])
+    assert not target.requires_grad
+    inside, outside = ~band[..., 0] & (mask[..., 0] > 0), ~band[..., 0] & (mask[..., 0] == 0)
+    assert torch.allclose(target[inside], image[inside]) and torch.allclose(target[outside], bg.expand(int(outside.sum()), 3))
+    plain = composite_target(image, bg, mask)
+    assert torch.equal(loss_target(batch, outputs, torch.zeros(3), True, "cpu", 0), plain)
+    assert torch.equal(loss_target(batch, outputs, torch.zeros(3), False, "cpu", 1), image)  # fixed: the whole image
+    rgba = {"image": torch.cat([image, mask], -1), "mask": mask}
+    assert torch.equal(loss_target(rgba, outputs, torch.zeros(3), True, "cpu", 1), composite_target(rgba["image"], bg))

@@ -196,6 +196,28 @@ def test_random_background_renders_and_targets_the_same_colour():
     assert torch.equal(model._gt({"image": image, "mask": mask}, out)[~mask[..., 0]], torch.zeros(int((~mask).sum()), 3))
 
 
+def test_mask_boundary_pixels_leave_the_photometric_loss():
+    """With `mask_boundary_px`, what the image holds next to the mask's edge no longer changes Lp;
+    without it, it does."""
+    camera = _cameras()[0:1]
+    mask = torch.zeros(H, W, 1, dtype=torch.bool)
+    mask[: H // 2] = True
+    edge = torch.zeros(H, W, 1, dtype=torch.bool)
+    edge[H // 2 - 1 : H // 2 + 1] = True  # the rows either side of the edge
+    plain = torch.full((H, W, 3), 128, dtype=torch.uint8)
+    fringed = torch.where(edge, torch.zeros_like(plain), plain)
+
+    def loss(px: int, image) -> float:
+        model = _model(background_mode="random", mask_boundary_px=px)
+        model.train()
+        model.step = 3
+        out = model.get_outputs(camera)
+        return float(model.get_loss_dict(out, {"image": image, "mask": mask})["photometric"])
+
+    assert loss(1, plain) == pytest.approx(loss(1, fringed), abs=1e-7)
+    assert abs(loss(0, plain) - loss(0, fringed)) > 1e-3
+
+
 def test_priors_required_unless_turned_off():
     with pytest.raises(ValueError, match="need prior maps"):
         Sugar2DModelConfig().setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,

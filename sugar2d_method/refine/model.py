@@ -34,7 +34,7 @@ from rasterizer_cuda import normal_from_depth, rasterize_gaussians, rasterize_su
 from sugar2d_method.frames import to_original_frame
 from sugar2d_method.stage1.density import scene_extent
 from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, photometric_loss, psnr, ssim
-from sugar2d_method.stage1.background import step_background, training_target, uses_random_background
+from sugar2d_method.stage1.background import loss_target, step_background, training_target, uses_random_background
 from sugar2d_method.stage1.model import _normal_image, _view_matrices, rescale_position_lr
 
 from sugar2d_method.stage1.ply import write_gaussians_ply
@@ -67,6 +67,7 @@ class RefineModelConfig(ModelConfig):
     sh_degree: int = 3  # SH degree, raised by one every 1k of the 8k iterations (SuGaR)
     init_opacity: float = 0.1  # SuGaR: bound Gaussians start at opacity 0.1
     mask_rgb_loss: bool = False  # drop masked-out pixels from Lp
+    mask_boundary_px: int = 0  # as stage 1 (`Sugar2DModelConfig.mask_boundary_px`)
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # as stage 1: black (eval, and training unless random)
     background_mode: Literal["auto", "fixed", "random"] = "auto"  # as stage 1 (`Sugar2DModelConfig.background_mode`)
     seed: int = 0  # seeds the random background colours by (seed, step)
@@ -250,7 +251,7 @@ class RefineModel(Model):
         return {"psnr": psnr(outputs["rgb"].detach(), gt), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
-        gt = self._gt(batch, outputs)
+        gt = loss_target(batch, outputs, self.background, self.random_background, self.device, self.config.mask_boundary_px)
         mask = batch["mask"].to(self.device).float() if ("mask" in batch and self.config.mask_rgb_loss) else None
         v = self.vertices
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim, mask),

@@ -6,6 +6,12 @@ image over the colour where the image's alpha (RGBA) or else the scene mask says
 an image with neither is left as is, so the model must cover every pixel opaquely. Against a fixed
 black background, dark object regions and black "background" surfels are indistinguishable; a
 random colour makes the silhouette and the empty space visible to the photometric loss.
+
+A binary mask is only right at pixel centres: a boundary pixel of a photo mixes object and
+background, so compositing a random colour by the mask leaves the real fringe on one side of the
+edge and a hard step on the other, which a renderer with soft edges cannot match without eroding
+or growing the object. `ignore_mask_boundary` takes the pixels within a few of the mask's edge out
+of the loss (their target becomes the detached render).
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ from __future__ import annotations
 from typing import Dict, Optional
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 
@@ -53,3 +60,26 @@ def training_target(batch: Dict, outputs: Optional[Dict], fixed: Tensor, random:
     background = outputs.get("background", fixed) if outputs is not None else fixed
     mask = batch.get("mask") if random else None
     return composite_target(batch["image"].to(device), background.to(device), None if mask is None else mask.to(device))
+
+
+def mask_boundary_band(mask: Tensor, px: int) -> Tensor:
+    """[H,W,1] bool: pixels within `px` (Chebyshev distance) of a pixel on the other side of the
+    mask [H,W,1] (bool or {0,1}); all False for px <= 0."""
+    m = mask.float()[..., 0][None, None]
+    if px <= 0:
+        return torch.zeros_like(mask, dtype=torch.bool)
+    k = 2 * px + 1
+    grown = F.max_pool2d(m, k, stride=1, padding=px)
+    shrunk = -F.max_pool2d(-m, k, stride=1, padding=px)
+    return (grown != shrunk)[0, 0][..., None]
+
+
+def loss_target(batch: Dict, outputs: Dict, fixed: Tensor, random: bool, device, boundary_px: int) -> Tensor:
+    """`training_target` for Lp, with the pixels within `boundary_px` of the mask's edge set to the
+    detached render (no loss there) where a binary mask composites a random background; RGBA images
+    (a real alpha) and fixed backgrounds are left as they are."""
+    target = training_target(batch, outputs, fixed, random, device)
+    if not random or boundary_px <= 0 or "mask" not in batch or batch["image"].shape[-1] == 4:
+        return target
+    band = mask_boundary_band(batch["mask"].to(device), boundary_px)
+    return torch.where(band, outputs["rgb"].detach(), target)

@@ -34,7 +34,7 @@ from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
-from .background import step_background, training_target, uses_random_background
+from .background import loss_target, step_background, training_target, uses_random_background
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
@@ -66,6 +66,7 @@ class Sugar2DModelConfig(ModelConfig):
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
+    mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
     background_mode: Literal["auto", "fixed", "random"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "auto" = random iff the scene has masks, else fixed
     surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # 2DGS Eq. 11 filter as is, or scaled by the surfel's footprint (rasterize_surfels lowpass)
@@ -314,7 +315,8 @@ class Sugar2DModel(Model):
         return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch, outputs)), "gaussian_count": torch.tensor(float(self.num_points))}
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
-        gt, mask, s = self._gt(batch, outputs), self._mask(batch), self.schedule
+        gt = loss_target(batch, outputs, self.background, self.random_background, self.device, self.config.mask_boundary_px)
+        mask, s = self._mask(batch), self.schedule
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim,
                                                   mask if self.config.mask_rgb_loss else None)}
         if self.config.lambda_normal_prior > 0:
