@@ -89,6 +89,6 @@ def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
     cfg.pipeline.model.strict_2d = stage1.refine_strict_2d
     cfg.pipeline.model.strict_2d_regularizers = stage1.refine_strict_2d_regularizers
     model1 = stage1.pipeline.model
-    for name in ("background_color", "background_mode", "mask_rgb_loss", "mask_boundary_px", "seed"):  # stage 2 sees the images as stage 1
+    for name in ("background_color", "background_mode", "mask_rgb_loss", "mask_boundary_px", "surfel_lowpass", "seed"):  # stage 2 sees the images (and strict 2D the surfels) as stage 1
         setattr(cfg.pipeline.model, name, getattr(model1, name))
     return cfg

@@ -63,10 +63,10 @@ def test_ablation_methods_differ_only_by_their_switches():
         assert stage2.pipeline.model.target_faces == 1234 and stage2.max_num_iterations == 56
     cfg = eps["sugar2d"]
     cfg.pipeline.model.background_mode, cfg.pipeline.model.background_color, cfg.pipeline.model.seed = "fixed", (1.0, 1.0, 1.0), 3
-    cfg.pipeline.model.mask_boundary_px = 2
+    cfg.pipeline.model.mask_boundary_px, cfg.pipeline.model.surfel_lowpass = 2, "coverage"
     stage2 = refine_config_for(cfg).pipeline.model
     assert (stage2.background_mode, stage2.background_color, stage2.seed) == ("fixed", (1.0, 1.0, 1.0), 3)
-    assert stage2.mask_boundary_px == 2
+    assert (stage2.mask_boundary_px, stage2.surfel_lowpass) == (2, "coverage")
 
 
 def test_ns_train_sugar2d_help_prints_config():

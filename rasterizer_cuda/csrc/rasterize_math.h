@@ -20,8 +20,7 @@ constexpr double MAX_ALPHA = 0.99;               // alpha = min(MAX_ALPHA, opaci
 constexpr double TRANSMITTANCE_THRESHOLD = 1e-4; // stop before the splat that would push T below this
 constexpr double MEDIAN_TRANSMITTANCE = 0.5;     // median depth: last splat composited while T > 0.5
 constexpr int MAX_FEATURES = 16;                 // per-splat features (colour channels + 3 normal)
-constexpr int MAX_PARAMS = 13;                   // per-splat pair parameters (surfel: A, B, C, T_w, filter offset)
-constexpr int SURFEL_PARAMS = 13;
+constexpr int SURFEL_PARAMS = 13;                // per-splat pair parameters (surfel: A, B, C, T_w, filter offset)
 constexpr int GAUSSIAN_PARAMS = 4;
 constexpr int TILE_SIZE = 16;                    // CUDA block = one 16x16 tile
 
