@@ -21,6 +21,12 @@ from sugar2d_method.eval.mesh_metrics import distance_to_surface, sample_surface
 from sugar2d_method.eval.oracle import frame_camera, load_transforms
 
 BINS = (0, 1, 3, 6, 12, 10**9)
+BIN_LABELS = [f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+" for lo, hi in zip(BINS, BINS[1:])]
+
+
+def bin_masks(count: np.ndarray) -> list:
+    """One boolean array per bin of BINS: the points whose view count falls in it."""
+    return [(count >= lo) & (count < hi) for lo, hi in zip(BINS, BINS[1:])]
 
 
 def view_counts(scene: Path, points: np.ndarray, tolerance: float) -> np.ndarray:
@@ -52,15 +58,13 @@ def main() -> None:
     meta = load_transforms(args.scene)
     gt = o3d.io.read_triangle_mesh(str(args.scene / meta["sugar2d_synth"]["gt_mesh"]))
     points, _ = sample_surface(np.asarray(gt.vertices), np.asarray(gt.triangles), args.samples, np.random.default_rng(0))
-    count = view_counts(args.scene, points, args.tolerance)
-    bins = list(zip(BINS, BINS[1:]))
-    result = {"bins": [f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+" for lo, hi in bins],
-              "share_of_samples": [float(((count >= lo) & (count < hi)).mean()) for lo, hi in bins], "meshes": {}}
+    masks = bin_masks(view_counts(args.scene, points, args.tolerance))
+    result = {"bins": BIN_LABELS, "share_of_samples": [float(m.mean()) for m in masks], "meshes": {}}
     for path in args.meshes:
         mesh = o3d.io.read_triangle_mesh(str(path))
         d, _ = distance_to_surface(points, np.asarray(mesh.vertices), np.asarray(mesh.triangles))
         result["meshes"][str(path)] = {"completeness": float(d.mean()),
-                                       "per_bin": [float(d[(count >= lo) & (count < hi)].sum() / len(d)) for lo, hi in bins]}
+                                       "per_bin": [float(d[m].sum() / len(d)) for m in masks]}
     print(json.dumps(result, indent=1))
 
 

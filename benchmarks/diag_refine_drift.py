@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
-from diag_completeness import BINS, view_counts
+from diag_completeness import BIN_LABELS, bin_masks, view_counts
 from sugar2d_method.eval.oracle import load_transforms
 
 
@@ -55,15 +55,12 @@ def main() -> None:
     if len(v0) != len(v1):
         raise ValueError(f"refined mesh has {len(v1)} vertices, the start {len(v0)}: cannot pair them")
     sd = surface.compute_signed_distance(o3d.core.Tensor(v1.astype(np.float32))).numpy()
-    count = view_counts(args.scene, v0, args.tolerance)
-    bins = list(zip(BINS, BINS[1:]))
+    masks = bin_masks(view_counts(args.scene, v0, args.tolerance))
     result = {"iterations": args.iterations, "vertices": len(v0), "triangles": len(start.triangles),
               "extra_args": args.extra_args, "signed_distance_median": float(np.median(sd)),
-              "abs_distance_mean": float(np.abs(sd).mean()),
-              "bins": [f"{lo}-{hi - 1}" if hi < 10**9 else f"{lo}+" for lo, hi in bins],
-              "share_of_vertices": [float(((count >= lo) & (count < hi)).mean()) for lo, hi in bins],
-              "signed_distance_median_per_bin": [float(np.median(sd[(count >= lo) & (count < hi)]))
-                                                 if ((count >= lo) & (count < hi)).any() else None for lo, hi in bins]}
+              "abs_distance_mean": float(np.abs(sd).mean()), "bins": BIN_LABELS,
+              "share_of_vertices": [float(m.mean()) for m in masks],
+              "signed_distance_median_per_bin": [float(np.median(sd[m])) if m.any() else None for m in masks]}
     (args.out / "drift.json").write_text(json.dumps(result, indent=1))
     print(json.dumps(result, indent=1))
 

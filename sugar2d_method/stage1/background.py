@@ -10,8 +10,8 @@ random colour makes the silhouette and the empty space visible to the photometri
 A binary mask is only right at pixel centres: a boundary pixel of a photo mixes object and
 background, so compositing a random colour by the mask leaves the real fringe on one side of the
 edge and a hard step on the other, which a renderer with soft edges cannot match without eroding
-or growing the object. `ignore_mask_boundary` takes the pixels within a few of the mask's edge out
-of the loss (their target becomes the detached render).
+or growing the object. `loss_target` can take the pixels within a few of the mask's edge out of
+the loss (their target becomes the detached render).
 """
 
 from __future__ import annotations
@@ -65,9 +65,9 @@ def training_target(batch: Dict, outputs: Optional[Dict], fixed: Tensor, random:
 def mask_boundary_band(mask: Tensor, px: int) -> Tensor:
     """[H,W,1] bool: pixels within `px` (Chebyshev distance) of a pixel on the other side of the
     mask [H,W,1] (bool or {0,1}); all False for px <= 0."""
-    m = mask.float()[..., 0][None, None]
     if px <= 0:
         return torch.zeros_like(mask, dtype=torch.bool)
+    m = mask.float()[..., 0][None, None]
     k = 2 * px + 1
     grown = F.max_pool2d(m, k, stride=1, padding=px)
     shrunk = -F.max_pool2d(-m, k, stride=1, padding=px)
