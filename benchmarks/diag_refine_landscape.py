@@ -12,7 +12,8 @@ negative offset means the loss itself prefers the surface inside the object.
 
 Variants: `--strict-2d` (surfels, as `--pipeline.model.strict-2d`), `--antialiased` (3D Gaussians
 with Mip-Splatting's opacity compensation), `--colours-only` (opacity 0.99 and the initial scales
-and angles kept, only the colours fitted), `--subdivide N` (smaller triangles).
+and angles kept, only the colours fitted), `--subdivide N` (smaller triangles), `--layer-tolerance T`
+(EWA surface splatting's fuzzy z-buffer, `rasterize_*(layer_tolerance=T)`, PyTorch reference).
 
   python benchmarks/diag_refine_landscape.py --scene outputs/bench_stage1/bunny --scale 0.3551313 \
       --out OUT/landscape.json [--offsets -0.006 -0.003 0 0.003] [--steps 400]
@@ -49,18 +50,19 @@ def load_views(scene: Path) -> list:
 
 
 def render(v: torch.Tensor, faces: torch.Tensor, p: dict, view: dict, background: torch.Tensor,
-           antialiased: bool = False) -> torch.Tensor:
+           antialiased: bool = False, layer_tolerance: float = 0.0) -> torch.Tensor:
     """3D Gaussians (stage 2's default, optionally antialiased) or, with two scales, surfels (strict 2D)."""
     means, R = face_frames(v, faces, p["angles"])
     args = (means, rotmat_to_quat(R), torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0], p["dc"],
             view["viewmat"], view["K"], view["w"], view["h"])
     if p["scales"].shape[1] == 2:
-        return rasterize_surfels(*args, background=background).rgb
-    return rasterize_gaussians(*args, background=background, antialiased=antialiased).rgb
+        return rasterize_surfels(*args, background=background, layer_tolerance=layer_tolerance).rgb
+    return rasterize_gaussians(*args, background=background, antialiased=antialiased, layer_tolerance=layer_tolerance).rgb
 
 
 def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: float, steps: int, band: int,
-                  region: int, seed: int, strict_2d: bool, antialiased: bool, colours_only: bool) -> dict:
+                  region: int, seed: int, strict_2d: bool, antialiased: bool, colours_only: bool,
+                  layer_tolerance: float) -> dict:
     scales = initial_log_scales(v, faces, thickness)
     p = {"angles": torch.tensor([[1.0, 0.0]]).repeat(len(faces), 1), "scales": scales[:, :2] if strict_2d else scales,
          "dc": torch.full((len(faces), 3), 0.5),
@@ -76,7 +78,7 @@ def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: 
         bg = torch.rand(3, generator=gen)
         target = torch.where(view["mask"], view["rgb"], bg)
         keep = ~mask_boundary_band(view["mask"], band)
-        loss = ((render(v, faces, p, view, bg, antialiased) - target).abs() * keep).mean()
+        loss = ((render(v, faces, p, view, bg, antialiased, layer_tolerance) - target).abs() * keep).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -84,7 +86,7 @@ def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: 
     grey = torch.full((3,), 0.5)
     with torch.no_grad():
         for view in views:
-            err = (render(v, faces, p, view, grey, antialiased) - torch.where(view["mask"], view["rgb"], grey)).abs().sum(-1, keepdim=True)
+            err = (render(v, faces, p, view, grey, antialiased, layer_tolerance) - torch.where(view["mask"], view["rgb"], grey)).abs().sum(-1, keepdim=True)
             edge = mask_boundary_band(view["mask"], region)
             sums["interior"] += float(err[view["mask"] & ~edge].sum())
             sums["silhouette"] += float(err[edge].sum())
@@ -104,6 +106,7 @@ def main() -> None:
     ap.add_argument("--subdivide", type=int, default=1)
     ap.add_argument("--strict-2d", action="store_true", help="surfels on the triangles (rasterize_surfels)")
     ap.add_argument("--antialiased", action="store_true", help="3D Gaussians with Mip-Splatting's opacity compensation")
+    ap.add_argument("--layer-tolerance", type=float, default=0.0, help="EWA surface splatting's fuzzy z-buffer (reference backend)")
     ap.add_argument("--colours-only", action="store_true", help="fit the colours only (opacity 0.99, initial scales and angles)")
     args = ap.parse_args()
     meta = load_transforms(args.scene)
@@ -117,7 +120,7 @@ def main() -> None:
     for off in args.offsets:
         row = {"offset": off, **fit_and_score(v0 + off * normals, faces, views, 1e-3 / args.scale, args.steps, args.band,
                                               args.region, seed=0, strict_2d=args.strict_2d, antialiased=args.antialiased,
-                                              colours_only=args.colours_only)}
+                                              colours_only=args.colours_only, layer_tolerance=args.layer_tolerance)}
         print(json.dumps(row), flush=True)
         rows.append(row)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ OpenCV; 2DGS's integer centres with cx = (W-1)/2 are the same thing). Outputs ar
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Optional
 
@@ -85,6 +86,19 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
     if not fits:
         raise ValueError(f"colors: backend={backend!r} takes at most {compiled.MAX_FEATURES - 3} colour channels, got {channels}")
     return compiled.tile_rasterizer(backend)
+
+
+def _tile_fn(backend: str, means: Tensor, channels: int, layer_tolerance: float) -> TileFn:
+    """`_choose_backend`, or for `layer_tolerance` > 0 the reference's layered compositing
+    ("auto" and "torch"; the compiled backends do not have it)."""
+    if not layer_tolerance >= 0:
+        raise ValueError(f"layer_tolerance: expected >= 0, got {layer_tolerance}")
+    if layer_tolerance == 0:
+        return _choose_backend(backend, means, channels)
+    if backend not in ("auto", "torch"):
+        raise ValueError(f"layer_tolerance: the layered compositing exists in the PyTorch reference only "
+                         f"(backend 'auto' or 'torch'), got backend={backend!r}")
+    return functools.partial(reference.rasterize_tiles, layer_tolerance=layer_tolerance)
 
 
 def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device) -> None:
@@ -169,6 +183,7 @@ def rasterize_surfels(
     far: float = 100.0,
     backend: str = "auto",
     lowpass: str = "2dgs",
+    layer_tolerance: float = 0.0,
 ) -> SurfelRender:
     """Render 2D Gaussian surfels (2DGS) from one camera.
 
@@ -179,6 +194,10 @@ def rasterize_surfels(
     `lowpass`: "2dgs" = 2DGS's screen filter max(G, exp(-|d|²)) (every surfel covers at least a ~1 px
     blob, edge-on ones too), "coverage" = that filter scaled by the surfel's projected footprint
     (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes.
+    `layer_tolerance` > 0: the colour and alpha are composited with EWA surface splatting's fuzzy
+    z-buffer (`reference.composite.composite_layered`): surfels within a relative depth of
+    `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (PyTorch
+    reference backend only; 0 = 2DGS's front-to-back compositing).
     """
     if lowpass not in LOWPASS_MODES:
         raise ValueError(f"lowpass: expected one of {LOWPASS_MODES}, got {lowpass!r}")
@@ -187,7 +206,7 @@ def rasterize_surfels(
     _check_rotation_scale(quats, scales, 2, n, dtype, device)
     _check_camera(viewmat, K, width, height, near, far, dtype, device)
     bg = _background(background, channels, dtype, device)
-    tiles = _choose_backend(backend, means, channels)
+    tiles = _tile_fn(backend, means, channels, layer_tolerance)
     out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg,
                                    near, far, tiles, lowpass)
     return SurfelRender(**out)
@@ -211,6 +230,7 @@ def rasterize_gaussians(
     eps2d: float = 0.3,
     backend: str = "auto",
     antialiased: bool = False,
+    layer_tolerance: float = 0.0,
 ) -> GaussianRender:
     """Render 3D Gaussians (EWA splatting as 3DGS) from one camera.
 
@@ -218,6 +238,7 @@ def rasterize_gaussians(
     quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3);
     `antialiased` scales each opacity by sqrt(det Σ / det(Σ + eps2d I)) (Mip-Splatting, gsplat's
     "antialiased" mode), so the dilation does not widen thin or sub-pixel Gaussians.
+    `layer_tolerance`: as `rasterize_surfels` (the depth is the Gaussian's centre depth).
     """
     channels = _check_splats(means, opacities, colors, sh_degree)
     n, dtype, device = means.shape[0], means.dtype, means.device
@@ -233,7 +254,7 @@ def rasterize_gaussians(
         raise ValueError(f"eps2d: expected >= 0, got {eps2d}")
     _check_camera(viewmat, K, width, height, near, far, dtype, device)
     bg = _background(background, channels, dtype, device)
-    tiles = _choose_backend(backend, means, channels)
+    tiles = _tile_fn(backend, means, channels, layer_tolerance)
     out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
                                      width, height, bg, near, far, eps2d, tiles, antialiased)
     out.pop("distortion")

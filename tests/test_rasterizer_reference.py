@@ -494,3 +494,72 @@ def test_bad_input_other_arguments():
         normal_from_depth(torch.zeros(4, 4), g["viewmat"], g["K"])
     with pytest.raises(ValueError, match="depth: zero-size"):
         normal_from_depth(torch.zeros(0, 4, 1), g["viewmat"], g["K"])
+
+
+def _two_coplanar(z_first: float, z_second: float, tolerance: float):
+    """Two fronto-parallel surfels overlapping at the image centre, red (opacity 0.6) at depth
+    z_first and blue (opacity 0.5) at z_second, both 0.4 wide."""
+    viewmat, K, w, h = camera(f=40.0, w=24, h=20)
+    means = torch.tensor([[0.0, 0.0, z_first], [0.0, 0.0, z_second]], dtype=torch.float64)
+    quats = torch.tensor([[1.0, 0, 0, 0], [1.0, 0, 0, 0]], dtype=torch.float64)
+    colors = torch.tensor([[1.0, 0, 0], [0, 0, 1.0]], dtype=torch.float64)
+    return rasterize_surfels(means, quats, torch.full((2, 2), 0.4, dtype=torch.float64),
+                             torch.tensor([0.6, 0.5], dtype=torch.float64), colors, viewmat, K, w, h,
+                             layer_tolerance=tolerance)
+
+
+def test_layered_compositing_averages_one_surface_independently_of_sort_order():
+    row, col = 10, 12  # pixel centre 0.5 px off the principal point
+    g = lambda z: math.exp(-((0.5 * z / 40 / 0.4) ** 2 * 2) / 2)
+    for z_red, z_blue in ((2.0, 2.001), (2.001, 2.0)):
+        r = _two_coplanar(z_red, z_blue, 0.01)
+        a_red, a_blue = 0.6 * g(z_red), 0.5 * g(z_blue)
+        opacity = 1 - (1 - a_red) * (1 - a_blue)
+        expected = [opacity * a_red / (a_red + a_blue), 0.0, opacity * a_blue / (a_red + a_blue)]
+        assert r.rgb[row, col].tolist() == pytest.approx(expected, rel=1e-9)
+        assert r.alpha[row, col, 0].item() == pytest.approx(opacity, rel=1e-12)
+        z_mean = (a_red * z_red + a_blue * z_blue) / (a_red + a_blue)
+        assert r.depth_expected[row, col, 0].item() == pytest.approx(z_mean, rel=1e-12)
+    # sort-order blending favours whichever is nearer: the colour flips with the order
+    front_red, front_blue = _two_coplanar(2.0, 2.001, 0.0), _two_coplanar(2.001, 2.0, 0.0)
+    assert front_red.rgb[row, col, 0] > front_red.rgb[row, col, 2]
+    assert front_blue.rgb[row, col, 2] > front_blue.rgb[row, col, 0]
+
+
+def test_layered_compositing_puts_a_farther_surface_behind_the_layer():
+    layered, ordered = _two_coplanar(1.0, 2.0, 0.01), _two_coplanar(1.0, 2.0, 0.0)
+    for name in ("rgb", "alpha", "depth_expected"):
+        assert torch.allclose(getattr(layered, name), getattr(ordered, name), rtol=1e-12, atol=1e-14), name
+    assert torch.equal(layered.depth_median, ordered.depth_median)
+
+
+def test_gradcheck_layered_compositing():
+    viewmat, K, w, h = camera(f=30.0, w=10, h=9)
+    means, quats, scales, opac, colors = random_scene(4, 7, spread=0.3)
+    # fronto-parallel: a surfel's depth is its centre depth at every pixel, so no finite step moves a
+    # splat across the layer boundary; two splats in one layer, one in front, one behind
+    means[:, 2] = torch.tensor([2.0, 2.02, 1.2, 2.8], dtype=means.dtype)
+    quats = torch.tensor([[1.0, 0, 0, 0]], dtype=means.dtype).repeat(4, 1)
+    inputs = tuple(t.clone().requires_grad_() for t in (means, quats, scales + 0.1, opac, colors))
+
+    def fn(m, q, s, o, c):
+        r = rasterize_surfels(m, q, s, o, c, viewmat, K, w, h, near=0.2, layer_tolerance=0.05)
+        return r.rgb, r.alpha, r.depth_expected
+
+    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+    g = lambda m, o, c: rasterize_gaussians(m, quats, torch.cat([scales, scales[:, :1] * 0.1], 1), o, c, viewmat, K, w,
+                                            h, layer_tolerance=0.05).rgb
+    assert torch.autograd.gradcheck(g, (inputs[0], inputs[3], inputs[4]), eps=1e-6, atol=1e-6, rtol=1e-4)
+
+
+def test_layered_compositing_is_reference_only():
+    means, quats, scales, opac, colors = random_scene(5, 0)
+    viewmat, K, w, h = camera()
+    with pytest.raises(ValueError, match="layer_tolerance: the layered compositing exists in the PyTorch reference only"):
+        rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="host",
+                                          layer_tolerance=0.01)
+    with pytest.raises(ValueError, match="layer_tolerance: expected >= 0"):
+        rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=-0.1)
+    auto = rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=0.01)
+    assert torch.equal(auto.rgb, rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h,
+                                                   layer_tolerance=0.01).rgb)

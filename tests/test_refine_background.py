@@ -1,6 +1,6 @@
 """Stage 2 trains on the same background as stage 1: fixed, or a random colour per step shared by
-the render and the target (composited by the scene mask); its `antialiased` switch reaches the
-Gaussian renderer."""
+the render and the target (composited by the scene mask); its `antialiased` and `layer_tolerance`
+switches reach the renderer."""
 
 from __future__ import annotations
 
@@ -86,3 +86,15 @@ def test_normal_vertex_motion_keeps_vertices_on_their_normals(tmp_path):
     assert float(moved.norm(dim=-1).max()) > 0
     torch.testing.assert_close(moved[:, :2], torch.zeros_like(moved[:, :2]))  # the grid lies in z = 0
     assert float((free.vertices.detach() - free.base_vertices)[:, :2].abs().max()) > 0
+
+
+def test_layer_tolerance_reaches_the_renderer(tmp_path):
+    # one flat mesh: its overlapping Gaussians form one layer, averaged instead of blended in order
+    rgb = {}
+    for tol in (0.0, 0.01):
+        model = _model(tmp_path, "fixed", layer_tolerance=tol)
+        model.gauss_params["features_dc"].data[::2] += 1.0  # alternate the face colours
+        model.gauss_params["opacities"].data.fill_(2.0)  # opaque enough that the blending order shows
+        model.eval()
+        rgb[tol] = model.get_outputs_for_camera(_camera())["rgb"]
+    assert float((rgb[0.0] - rgb[0.01]).abs().max()) > 0.01

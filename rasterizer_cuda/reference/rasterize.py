@@ -12,7 +12,7 @@ from torch import Tensor
 
 from .binning import bin_splats, tile_chunks
 from .common import ALPHA_THRESHOLD, opacity_cutoff_sq, splat_colors
-from .composite import composite, splat_alpha
+from .composite import composite, composite_layered, splat_alpha
 from .gaussian_math import antialias_compensation, flattest_axis, gaussian_bounds, gaussian_covariance, gaussian_rho_depth, project_gaussians
 from .surfel_math import (facing_normal, filter_offset, intersection_planes, projected_center, surfel_bounds,
                           surfel_rho_depth, surfel_transform)
@@ -39,10 +39,12 @@ def rasterize_tiles(
     height: int,
     near: float,
     far: float,
+    layer_tolerance: float = 0.0,
 ) -> tuple[Tensor, Tensor]:
     """Composite all splats into an [H,W,F+4] buffer (features, A, D, median, distortion, see
     `composite`) and return it with the per-splat on-screen mask. `kind` ("surfel" | "gaussian")
-    picks the (splat, pixel) function; the compiled backends implement the same signature."""
+    picks the (splat, pixel) function; the compiled backends implement the same signature, without
+    `layer_tolerance` (> 0: `composite_layered`, in this reference only)."""
     pair_fn = PAIR_FNS[kind]
     n, f = feats.shape
     dtype, device = feats.dtype, feats.device
@@ -68,7 +70,10 @@ def rasterize_tiles(
         dy = pix_y[:, None, :] - g[:, :, 1:2]
         rho, z = pair_fn(g[:, :, None, 4 : 4 + q], dx, dy)
         alpha = splat_alpha(rho, z, g[:, :, 2:3], g[:, :, 3:4], near)
-        results.append(composite(alpha, z, g[:, :, 4 + q :], near, far))
+        if layer_tolerance > 0:
+            results.append(composite_layered(alpha, z, g[:, :, 4 + q :], near, far, layer_tolerance))
+        else:
+            results.append(composite(alpha, z, g[:, :, 4 + q :], near, far))
         done_tiles.append(tiles)
     out = torch.zeros(n_tiles, ts * ts, f + 4, dtype=dtype, device=device)
     if results:

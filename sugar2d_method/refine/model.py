@@ -73,6 +73,7 @@ class RefineModelConfig(ModelConfig):
     seed: int = 0  # seeds the random background colours by (seed, step)
     antialiased: bool = False  # 3DGS EWA with its 0.3 px² dilation as is, or with Mip-Splatting's opacity compensation (rasterize_gaussians antialiased)
     surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # strict 2D: the surfel filter (as stage 1's surfel_lowpass)
+    layer_tolerance: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer (relative depth) instead of sort-order blending; PyTorch reference backend, slower
     near_plane: float = 0.01
     far_plane: float = 100.0
 
@@ -216,14 +217,16 @@ class RefineModel(Model):
         self._last_rotation = rot_c2w.detach()
         if self.config.strict_2d:
             out = rasterize_surfels(means, rotmat_to_quat(R), torch.exp(p["scales"]), opac, sh, viewmat, K, width,
-                                    height, lowpass=self.config.surfel_lowpass, **common)
+                                    height, lowpass=self.config.surfel_lowpass, layer_tolerance=self.config.layer_tolerance,
+                                    **common)
             distortion = out.distortion
         else:
             # quaternion + scales, not a covariance: the renderer's normal is then the smallest-scale
             # axis; from a covariance it would need an eigen-decomposition, whose gradient is NaN for
             # the equal in-plane scales every bound Gaussian starts with
             out = rasterize_gaussians(means, rotmat_to_quat(R), torch.exp(p["scales"]), opac, sh, viewmat, K,
-                                      width, height, antialiased=self.config.antialiased, **common)
+                                      width, height, antialiased=self.config.antialiased,
+                                      layer_tolerance=self.config.layer_tolerance, **common)
             distortion = None
         outputs = {"rgb": out.rgb if self.training else out.rgb.clamp(0, 1), "accumulation": out.alpha,
                    "depth": out.depth_median, "expected_depth": out.depth_expected}
