@@ -57,10 +57,12 @@ def test_ablation_methods_differ_only_by_their_switches():
     for name, strict, reg in (("sugar2d", False, False), ("sugar2d-strict2d", True, False), ("sugar2d-strict2d-reg", True, True)):
         cfg = eps[name]
         assert cfg.pipeline.model == full.pipeline.model and not cfg.stop_after_stage1
-        cfg.refine_target_faces, cfg.refine_iterations = 1234, 56
+        assert refine_config_for(cfg).pipeline.model.layer_tolerance == 0.0
+        cfg.refine_target_faces, cfg.refine_iterations, cfg.refine_layer_tolerance = 1234, 56, 0.007
         stage2 = refine_config_for(cfg)
         assert (stage2.pipeline.model.strict_2d, stage2.pipeline.model.strict_2d_regularizers) == (strict, reg)
         assert stage2.pipeline.model.target_faces == 1234 and stage2.max_num_iterations == 56
+        assert stage2.pipeline.model.layer_tolerance == 0.007
     cfg = eps["sugar2d"]
     cfg.pipeline.model.background_mode, cfg.pipeline.model.background_color, cfg.pipeline.model.seed = "fixed", (1.0, 1.0, 1.0), 3
     cfg.pipeline.model.mask_boundary_px, cfg.pipeline.model.surfel_lowpass = 2, "coverage"
