@@ -60,8 +60,8 @@ def render(v: torch.Tensor, faces: torch.Tensor, p: dict, view: dict, background
     return rasterize_gaussians(*args, background=background, antialiased=antialiased, layer_tolerance=layer_tolerance).rgb
 
 
-def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: float, steps: int, band: int,
-                  region: int, seed: int, strict_2d: bool, antialiased: bool, colours_only: bool,
+def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: float, steps: int, seed: int,
+                  strict_2d: bool, antialiased: bool, colours_only: bool,
                   layer_tolerance: float) -> dict:
     scales = initial_log_scales(v, faces, thickness)
     p = {"angles": torch.tensor([[1.0, 0.0]]).repeat(len(faces), 1), "scales": scales[:, :2] if strict_2d else scales,
@@ -77,8 +77,7 @@ def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: 
         view = views[int(torch.randint(len(views), (1,), generator=gen))]
         bg = torch.rand(3, generator=gen)
         target = torch.where(view["mask"], view["rgb"], bg)
-        keep = ~mask_boundary_band(view["mask"], band)
-        loss = ((render(v, faces, p, view, bg, antialiased, layer_tolerance) - target).abs() * keep).mean()
+        loss = ((render(v, faces, p, view, bg, antialiased, layer_tolerance) - target).abs() * view["keep"]).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -87,7 +86,7 @@ def fit_and_score(v: torch.Tensor, faces: torch.Tensor, views: list, thickness: 
     with torch.no_grad():
         for view in views:
             err = (render(v, faces, p, view, grey, antialiased, layer_tolerance) - torch.where(view["mask"], view["rgb"], grey)).abs().sum(-1, keepdim=True)
-            edge = mask_boundary_band(view["mask"], region)
+            edge = view["edge"]
             sums["interior"] += float(err[view["mask"] & ~edge].sum())
             sums["silhouette"] += float(err[edge].sum())
             sums["outside"] += float(err[~view["mask"] & ~edge].sum())
@@ -116,10 +115,13 @@ def main() -> None:
     faces = torch.as_tensor(np.asarray(gt.triangles), dtype=torch.long)
     normals = vertex_normals(v0, faces)
     views = load_views(args.scene)
+    for view in views:  # the loss's band and the scoring regions, once per view
+        view["keep"] = ~mask_boundary_band(view["mask"], args.band)
+        view["edge"] = mask_boundary_band(view["mask"], args.region)
     rows = []
     for off in args.offsets:
-        row = {"offset": off, **fit_and_score(v0 + off * normals, faces, views, 1e-3 / args.scale, args.steps, args.band,
-                                              args.region, seed=0, strict_2d=args.strict_2d, antialiased=args.antialiased,
+        row = {"offset": off, **fit_and_score(v0 + off * normals, faces, views, 1e-3 / args.scale, args.steps, seed=0,
+                                              strict_2d=args.strict_2d, antialiased=args.antialiased,
                                               colours_only=args.colours_only, layer_tolerance=args.layer_tolerance)}
         print(json.dumps(row), flush=True)
         rows.append(row)

@@ -28,26 +28,21 @@ def splat_alpha(rho: Tensor, z: Tensor, opacity: Tensor, cutoff_sq: Tensor, near
     return (a * unclamped + MAX_ALPHA * (1.0 - unclamped)) * keep
 
 
-def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) -> Tensor:
-    """Composite [T,L,P] alphas with depths z [T,L,P] and per-splat features [T,L,F].
-
-    Returns [T,P,F+4]: the weighted features, then accumulated alpha A = sum w, depth sum D = sum
-    w z, median depth (z of the last splat composited while T > 0.5; 0 where nothing is) and the
-    2DGS distortion sum_i w_i (m_i² A_{i-1} + M2_{i-1} - 2 m_i M1_{i-1}) =
-    sum_{i,j<i} w_i w_j (m_i - m_j)², m = ndc_depth(z) (squared differences as the official CUDA),
-    with m taken relative to the pixel's first hit (same value, centred moments for float32).
-    Compositing stops before the splat that would push T below TRANSMITTANCE_THRESHOLD.
-    """
+def sort_order_weights(alpha: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Front-to-back weights w = alpha T_excl [T,L,P], with T_excl (transmittance before each splat)
+    and the (no-grad) mask of the splats composited before T would drop below
+    TRANSMITTANCE_THRESHOLD."""
     one_minus = 1.0 - alpha
     t_incl = torch.cumprod(one_minus, dim=1)
     t_excl = t_incl / one_minus
     with torch.no_grad():
         composited = (t_incl >= TRANSMITTANCE_THRESHOLD).to(alpha.dtype)
-    w = alpha * t_excl * composited
-    out_feats = torch.einsum("tlp,tlf->tpf", w, feats)
-    acc = w.sum(1)
-    depth_sum = (w * z).sum(1)
+    return alpha * t_excl * composited, t_excl, composited
 
+
+def median_and_distortion(alpha: Tensor, z: Tensor, w: Tensor, t_excl: Tensor, composited: Tensor, near: float,
+                          far: float) -> tuple[Tensor, Tensor]:
+    """Median depth [T,P] and 2DGS distortion [T,P] of sort-order weights (see `composite`)."""
     with torch.no_grad():
         hit = (alpha > 0).to(alpha.dtype) * composited
         before_half = hit * (t_excl > MEDIAN_TRANSMITTANCE).to(alpha.dtype)
@@ -66,8 +61,23 @@ def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) 
     a_prev = torch.cumsum(w, 1) - w
     m1_prev = torch.cumsum(wm, 1) - wm
     m2_prev = torch.cumsum(wm2, 1) - wm2
-    distortion = (wm2 * a_prev + w * m2_prev - 2.0 * wm * m1_prev).sum(1)
-    return torch.cat([out_feats, torch.stack([acc, depth_sum, median, distortion], dim=-1)], dim=-1)
+    return median, (wm2 * a_prev + w * m2_prev - 2.0 * wm * m1_prev).sum(1)
+
+
+def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) -> Tensor:
+    """Composite [T,L,P] alphas with depths z [T,L,P] and per-splat features [T,L,F].
+
+    Returns [T,P,F+4]: the weighted features, then accumulated alpha A = sum w, depth sum D = sum
+    w z, median depth (z of the last splat composited while T > 0.5; 0 where nothing is) and the
+    2DGS distortion sum_i w_i (m_i² A_{i-1} + M2_{i-1} - 2 m_i M1_{i-1}) =
+    sum_{i,j<i} w_i w_j (m_i - m_j)², m = ndc_depth(z) (squared differences as the official CUDA),
+    with m taken relative to the pixel's first hit (same value, centred moments for float32).
+    Compositing stops before the splat that would push T below TRANSMITTANCE_THRESHOLD.
+    """
+    w, t_excl, composited = sort_order_weights(alpha)
+    out_feats = torch.einsum("tlp,tlf->tpf", w, feats)
+    median, distortion = median_and_distortion(alpha, z, w, t_excl, composited, near, far)
+    return torch.cat([out_feats, torch.stack([w.sum(1), (w * z).sum(1), median, distortion], dim=-1)], dim=-1)
 
 
 def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float, tolerance: float) -> Tensor:
@@ -80,8 +90,7 @@ def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far:
     F = A_f F_front + (1 - A_f) F_back, A = A_f + (1 - A_f) A_back, depth sum likewise. The
     median depth and distortion channels are `composite`'s. Same [T,P,F+4] layout as `composite`.
     """
-    base = composite(alpha, z, feats, near, far)
-    n_feat = feats.shape[-1]
+    median, distortion = median_and_distortion(alpha, z, *sort_order_weights(alpha), near, far)
     with torch.no_grad():
         hit = alpha > 0
         nearest = torch.where(hit, z, torch.full_like(z, float("inf"))).amin(dim=1, keepdim=True)
@@ -97,4 +106,4 @@ def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far:
     out_feats = opacity_front[..., None] * feats_front + under[..., None] * torch.einsum("tlp,tlf->tpf", w_back, feats)
     acc = opacity_front + under * w_back.sum(1)
     depth_sum = opacity_front * depth_front + under * (w_back * z).sum(1)
-    return torch.cat([out_feats, acc[..., None], depth_sum[..., None], base[..., n_feat + 2 :]], dim=-1)
+    return torch.cat([out_feats, torch.stack([acc, depth_sum, median, distortion], dim=-1)], dim=-1)
