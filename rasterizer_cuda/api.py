@@ -89,16 +89,11 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
 
 
 def _tile_fn(backend: str, means: Tensor, channels: int, layer_tolerance: float) -> TileFn:
-    """`_choose_backend`, or for `layer_tolerance` > 0 the reference's layered compositing
-    ("auto" and "torch"; the compiled backends do not have it)."""
+    """`_choose_backend`'s tile rasterizer, with `layer_tolerance` > 0 its layered compositing."""
     if not layer_tolerance >= 0:
         raise ValueError(f"layer_tolerance: expected >= 0, got {layer_tolerance}")
-    if layer_tolerance == 0:
-        return _choose_backend(backend, means, channels)
-    if backend not in ("auto", "torch"):
-        raise ValueError(f"layer_tolerance: the layered compositing exists in the PyTorch reference only "
-                         f"(backend 'auto' or 'torch'), got backend={backend!r}")
-    return functools.partial(reference.rasterize_tiles, layer_tolerance=layer_tolerance)
+    tiles = _choose_backend(backend, means, channels)
+    return functools.partial(tiles, layer_tolerance=layer_tolerance) if layer_tolerance > 0 else tiles
 
 
 def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device) -> None:
@@ -196,8 +191,8 @@ def rasterize_surfels(
     (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes.
     `layer_tolerance` > 0: the colour and alpha are composited with EWA surface splatting's fuzzy
     z-buffer (`reference.composite.composite_layered`): surfels within a relative depth of
-    `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (PyTorch
-    reference backend only; 0 = 2DGS's front-to-back compositing).
+    `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (every
+    backend; 0 = 2DGS's front-to-back compositing).
     """
     if lowpass not in LOWPASS_MODES:
         raise ValueError(f"lowpass: expected one of {LOWPASS_MODES}, got {lowpass!r}")

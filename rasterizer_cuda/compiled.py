@@ -26,11 +26,11 @@ class _RasterizeTiles(torch.autograd.Function):
     @staticmethod
     def forward(ctx, module, kind: int, tile_size: int, poison: bool, center: Tensor, opacities: Tensor,
                 pair_params: Tensor, feats: Tensor, box: Tensor, visible: Tensor, depth: Tensor, width: int,
-                height: int, near: float, far: float):
+                height: int, near: float, far: float, layer_tolerance: float):
         image, aux, last, median_pos, sorted_ids, ranges, on_screen, meta = module.rasterize_forward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), box.detach(), visible,
-            depth.detach().float(), kind, width, height, near, far, tile_size, poison)
-        ctx.module, ctx.kind, ctx.size = module, kind, (width, height, near, far)
+            depth.detach().float(), kind, width, height, near, far, tile_size, poison, layer_tolerance)
+        ctx.module, ctx.kind, ctx.size, ctx.layer_tolerance = module, kind, (width, height, near, far), layer_tolerance
         ctx.save_for_backward(center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta)
         ctx.mark_non_differentiable(on_screen)
         return image, on_screen
@@ -41,8 +41,9 @@ class _RasterizeTiles(torch.autograd.Function):
         width, height, near, far = ctx.size
         g_center, g_opacity, g_params, g_feats = ctx.module.rasterize_backward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), ctx.kind, width, height, near,
-            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous())
-        return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None)
+            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), ctx.layer_tolerance)
+        return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None,
+                None)
 
 
 def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[Tensor, Tensor]]:
@@ -53,8 +54,9 @@ def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[T
 
     def rasterize_tiles(center: Tensor, opacities: Tensor, pair_params: Tensor, feats: Tensor, box: Tensor,
                         visible: Tensor, depth: Tensor, kind: str, width: int, height: int, near: float,
-                        far: float) -> tuple[Tensor, Tensor]:
+                        far: float, layer_tolerance: float = 0.0) -> tuple[Tensor, Tensor]:
         return _RasterizeTiles.apply(module, KINDS[kind], tile_size, poison, center, opacities, pair_params, feats,
-                                     box.double(), visible, depth, width, height, float(near), float(far))
+                                     box.double(), visible, depth, width, height, float(near), float(far),
+                                     float(layer_tolerance))
 
     return rasterize_tiles

@@ -60,7 +60,7 @@ CASES = [(500, 37, 29, "outside"), (500, 64, 48, "inside"), (20000, 256, 192, "o
 
 def _compare(render, names, n, width, height, where, seed, tag):
     gen = torch.Generator(device="cuda").manual_seed(seed)
-    scene = _scene(n, seed, width, render is _gaussians)
+    scene = _scene(n, seed, width, render in (_gaussians, _gaussians_layered))
     viewmat, K = _view(where, width, height)
     ref_in = [t.double().requires_grad_(True) for t in scene]
     cuda_in = [t.clone().requires_grad_(True) for t in scene]
@@ -94,6 +94,16 @@ def _gaussians(inputs, viewmat, K, width, height, backend):
     return rasterize_gaussians(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend)
 
 
+def _surfels_layered(inputs, viewmat, K, width, height, backend):
+    return rasterize_surfels(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend,
+                             layer_tolerance=0.02)
+
+
+def _gaussians_layered(inputs, viewmat, K, width, height, backend):
+    return rasterize_gaussians(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend,
+                               layer_tolerance=0.02)
+
+
 @pytest.mark.parametrize("n,width,height,where", CASES)
 def test_cuda_surfels_match_reference(n, width, height, where):
     _compare(_surfels, SURFEL_OUTPUTS, n, width, height, where, seed=n % 97, tag="surfels")
@@ -107,6 +117,16 @@ def test_cuda_surfels_coverage_lowpass_match_reference(n, width, height, where):
 @pytest.mark.parametrize("n,width,height,where", CASES[:4])
 def test_cuda_gaussians_match_reference(n, width, height, where):
     _compare(_gaussians, GAUSSIAN_OUTPUTS, n, width, height, where, seed=n % 89, tag="gaussians")
+
+
+@pytest.mark.parametrize("n,width,height,where", CASES[:4])
+def test_cuda_layered_surfels_match_reference(n, width, height, where):
+    _compare(_surfels_layered, SURFEL_OUTPUTS, n, width, height, where, seed=n % 83, tag="surfels layered")
+
+
+@pytest.mark.parametrize("n,width,height,where", CASES[:4])
+def test_cuda_layered_gaussians_match_reference(n, width, height, where):
+    _compare(_gaussians_layered, GAUSSIAN_OUTPUTS, n, width, height, where, seed=n % 79, tag="gaussians layered")
 
 
 def test_cuda_densification_gradient_matches_reference():

@@ -4,6 +4,8 @@ The CUDA kernels run the same header functions (their own parity tests are marke
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 import torch
 
@@ -36,11 +38,12 @@ def _cameras(dtype):
     return views
 
 
-def _render_surfels(scene, view, backend, sh=False, lowpass="2dgs"):
+def _render_surfels(scene, view, backend, sh=False, lowpass="2dgs", layer_tolerance=0.0):
     means, quats, scales, opac, colors = scene
     viewmat, K, w, h = view
     return rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
-                             sh_degree=(1 if sh else None), backend=backend, lowpass=lowpass)
+                             sh_degree=(1 if sh else None), backend=backend, lowpass=lowpass,
+                             layer_tolerance=layer_tolerance)
 
 
 def _leaves(scene):
@@ -100,10 +103,11 @@ def test_host_surfels_sh_colours_and_densification_gradient():
     assert grads[1][1].abs().sum() > 0
 
 
-def _render_gaussians(scene, view, backend):
+def _render_gaussians(scene, view, backend, layer_tolerance=0.0):
     means, quats, scales, opac, colors = scene
     viewmat, K, w, h = view
-    return rasterize_gaussians(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0, backend=backend)
+    return rasterize_gaussians(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0, backend=backend,
+                               layer_tolerance=layer_tolerance)
 
 
 def _gaussian_scene(n, seed, dtype=torch.float64):
@@ -116,6 +120,38 @@ def _gaussian_scene(n, seed, dtype=torch.float64):
 def test_host_gaussians_equal_reference_float64(view_index):
     scene = _gaussian_scene(300, 5)
     _compare(scene, _cameras(torch.float64)[view_index], _render_gaussians, GAUSSIAN_OUTPUTS, torch.float64, 1e-10, 1e-8)
+
+
+# layered compositing (composite.composite_layered): a relative tolerance of 0.05 puts several of the
+# cloud's splats (depth 1.5..3) into a pixel's front layer
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_host_layered_surfels_equal_reference_float64(seed, view_index):
+    render = lambda *a: _render_surfels(*a, layer_tolerance=0.05)  # noqa: E731
+    _compare(random_scene(300, seed), _cameras(torch.float64)[view_index], render, SURFEL_OUTPUTS, torch.float64,
+             1e-10, 1e-8)
+
+
+def test_host_layered_surfels_float32_within_kernel_tolerance():
+    render = lambda *a: _render_surfels(*a, lowpass="coverage", layer_tolerance=0.02)  # noqa: E731
+    _compare(random_scene(2000, 3, dtype=torch.float32), _cameras(torch.float32)[0], render, SURFEL_OUTPUTS,
+             torch.float32, 1e-4, 1e-3)
+
+
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+def test_host_layered_gaussians_equal_reference_float64(view_index):
+    render = lambda *a: _render_gaussians(*a, layer_tolerance=0.05)  # noqa: E731
+    _compare(_gaussian_scene(300, 5), _cameras(torch.float64)[view_index], render, GAUSSIAN_OUTPUTS, torch.float64,
+             1e-10, 1e-8)
+
+
+def test_host_layered_differs_from_sort_order():
+    # guards the comparisons above against a layered path that silently falls back to sort order
+    scene, view = random_scene(300, 0), _cameras(torch.float64)[0]
+    layered, ordered = _render_surfels(scene, view, "host", layer_tolerance=0.05), _render_surfels(scene, view, "host")
+    assert (layered.rgb - ordered.rgb).abs().max() > 1e-3
+    assert torch.equal(layered.depth_median, ordered.depth_median)
+    assert torch.equal(layered.distortion, ordered.distortion)
 
 
 def test_host_writes_every_pixel_and_is_deterministic():
@@ -132,6 +168,12 @@ def test_host_writes_every_pixel_and_is_deterministic():
     for k in SURFEL_OUTPUTS:
         assert torch.isfinite(poisoned[k]).all(), k
         assert torch.equal(poisoned[k], again[k]), k
+    layered = [reference.render_surfels(means, quats, scales, opac, colors, None, viewmat, K, w, h, bg, 0.2, 100.0,
+                                        functools.partial(tile_rasterizer("host", poison=poison), layer_tolerance=0.02))
+               for poison in (True, False)]
+    for k in SURFEL_OUTPUTS:
+        assert torch.isfinite(layered[0][k]).all(), k
+        assert torch.equal(layered[0][k], layered[1][k]), k
 
 
 def test_backend_choice_errors():

@@ -552,14 +552,14 @@ def test_gradcheck_layered_compositing():
     assert torch.autograd.gradcheck(g, (inputs[0], inputs[3], inputs[4]), eps=1e-6, atol=1e-6, rtol=1e-4)
 
 
-def test_layered_compositing_is_reference_only():
+def test_layered_compositing_backend_choice():
     means, quats, scales, opac, colors = random_scene(5, 0)
     viewmat, K, w, h = camera()
-    with pytest.raises(ValueError, match="layer_tolerance: the layered compositing exists in the PyTorch reference only"):
-        rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="host",
-                                          layer_tolerance=0.01)
     with pytest.raises(ValueError, match="layer_tolerance: expected >= 0"):
         rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=-0.1)
-    auto = rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=0.01)
-    assert torch.equal(auto.rgb, rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h,
-                                                   layer_tolerance=0.01).rgb)
+    with pytest.raises(ValueError, match="backend='cuda'"):
+        rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="cuda",
+                                          layer_tolerance=0.01)
+    layered = rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=0.01)
+    ordered = rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h)
+    assert not torch.equal(layered.rgb, ordered.rgb)

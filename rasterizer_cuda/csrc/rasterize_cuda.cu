@@ -129,6 +129,26 @@ __device__ __forceinline__ float warp_sum(float v) {
     return v;
 }
 
+// Sums one splat's gradients over the warp with shuffles and adds them once per warp.
+template <int Q>
+__device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, float g_dy, float g_o, float* gq,
+                                                float* gf, float* __restrict__ g_center, float* __restrict__ g_opacity,
+                                                float* __restrict__ g_params, float* __restrict__ g_feats) {
+    g_dx = warp_sum(g_dx);
+    g_dy = warp_sum(g_dy);
+    g_o = warp_sum(g_o);
+    for (int c = 0; c < Q; ++c) gq[c] = warp_sum(gq[c]);
+    for (int c = 0; c < MAX_FEATURES; ++c)
+        if (c < nf) gf[c] = warp_sum(gf[c]);
+    if (int(threadIdx.x) % 32 == 0) {
+        atomicAdd(g_center + 2 * i, -g_dx);
+        atomicAdd(g_center + 2 * i + 1, -g_dy);
+        atomicAdd(g_opacity + i, g_o);
+        for (int c = 0; c < Q; ++c) atomicAdd(g_params + int64_t(Q) * i + c, gq[c]);
+        for (int c = 0; c < nf; ++c) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
+    }
+}
+
 // The backward of forward_kernel: back to front from each pixel's last composited splat; the
 // per-splat gradients of a warp are summed with shuffles, then added once per warp.
 template <Kind K>
@@ -149,7 +169,6 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     const bool inside = x < width && y < height;
     const int start = ranges[2 * tile];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
-    const int lane = int(threadIdx.x) % 32;
 
     PixelGrad<float> g;
     int32_t my_last = -1;
@@ -192,20 +211,156 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
                 }
             }
             if (!__any_sync(0xffffffffu, active)) continue;
-            g_dx = warp_sum(g_dx);
-            g_dy = warp_sum(g_dy);
-            g_o = warp_sum(g_o);
-            for (int c = 0; c < Q; ++c) gq[c] = warp_sum(gq[c]);
-            for (int c = 0; c < MAX_FEATURES; ++c)
-                if (c < nf) gf[c] = warp_sum(gf[c]);
-            if (lane == 0) {
-                const int32_t i = b.id[j];
-                atomicAdd(g_center + 2 * i, -g_dx);
-                atomicAdd(g_center + 2 * i + 1, -g_dy);
-                atomicAdd(g_opacity + i, g_o);
-                for (int c = 0; c < Q; ++c) atomicAdd(g_params + int64_t(Q) * i + c, gq[c]);
-                for (int c = 0; c < nf; ++c) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
+            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
+        }
+    }
+}
+
+// composite.composite_layered over one tile's list [start, end), streamed twice through shared
+// memory: pass 1 the nearest hit depth, pass 2 the sort-order state (median, distortion) and the
+// layers. Returns the front limit. Every thread of the block must call it (it synchronises).
+template <Kind K, int Q>
+__device__ float layered_pass(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int end,
+                              const float* __restrict__ center, const float* __restrict__ opacity,
+                              const float* __restrict__ params, const float* __restrict__ feats, int nf, float pix_x,
+                              float pix_y, float near, float far, float front_scale, bool inside,
+                              PixelState<float>& s, LayerState<float>& l) {
+    float nearest = INFINITY;
+    for (int batch = start; batch < end; batch += BLOCK) {
+        __syncthreads();
+        const int k = batch + int(threadIdx.x);
+        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
+        __syncthreads();
+        const int count = min(BLOCK, end - batch);
+        for (int j = 0; j < count; ++j) {
+            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
+            float rho, z, raw;
+            bool use3d, clamped;
+            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+            nearest_step(nearest, splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped), z);
+        }
+    }
+    const float limit = nearest * front_scale;
+    pixel_init(s, !inside);
+    layer_init(l);
+    for (int batch = start; batch < end; batch += BLOCK) {
+        __syncthreads();
+        const int k = batch + int(threadIdx.x);
+        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
+        __syncthreads();
+        const int count = min(BLOCK, end - batch);
+        for (int j = 0; j < count; ++j) {
+            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
+            float rho, z, raw;
+            bool use3d, clamped;
+            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+            const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+            if (!s.done) composite_step(s, alpha, z, b.feats[j], nf, batch + j, near, far);
+            layer_step(l, alpha, z, b.feats[j], nf, limit, batch + j);
+        }
+    }
+    return limit;
+}
+
+// composite.composite_layered over one tile (no early stop: a front-layer splat may come anywhere
+// in the list).
+template <Kind K>
+__global__ void __launch_bounds__(BLOCK)
+forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
+                       const float* __restrict__ center, const float* __restrict__ opacity,
+                       const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
+                       int height, float near, float far, float front_scale, float* __restrict__ image,
+                       float* __restrict__ aux, int32_t* __restrict__ last, int32_t* __restrict__ median_pos) {
+    constexpr int Q = params_of<K>();
+    __shared__ SplatBatch<Q> b;
+    const int tile = blockIdx.x;
+    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
+    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
+    const bool inside = x < width && y < height;
+    PixelState<float> s;
+    LayerState<float> l;
+    layered_pass<K>(b, sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, feats, nf,
+                    float(x) + 0.5f, float(y) + 0.5f, near, far, front_scale, inside, s, l);
+    if (!inside) return;
+    const int64_t pix = int64_t(y) * width + x;
+    pixel_write(s, nf, image + pix * (nf + 4), aux + AUX_CHANNELS * pix);
+    layer_write(l, nf, image + pix * (nf + 4));
+    last[pix] = s.last;
+    median_pos[pix] = s.median_pos;
+}
+
+// The backward of forward_layered_kernel: each pixel re-runs its two forward passes (the layer sums
+// are not stored), then visits the whole list back to front: `layer_step_vjp` for the features, A
+// and D, `composite_step_vjp` (zero feature/A/D gradients) for the median and distortion.
+template <Kind K>
+__global__ void __launch_bounds__(BLOCK)
+backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
+                        const float* __restrict__ center, const float* __restrict__ opacity,
+                        const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
+                        int height, float near, float far, float front_scale, const float* __restrict__ grad_image,
+                        float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
+                        float* __restrict__ g_feats) {
+    constexpr int Q = params_of<K>();
+    __shared__ SplatBatch<Q> b;
+    const int tile = blockIdx.x;
+    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
+    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
+    const bool inside = x < width && y < height;
+    const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
+    const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
+    PixelState<float> s;
+    LayerState<float> l;
+    const float limit = layered_pass<K>(b, sorted, start, end, center, opacity, params, feats, nf, pix_x, pix_y,
+                                        near, far, front_scale, inside, s, l);
+    LayerGrad<float> lg;
+    PixelGrad<float> g;
+    {
+        float grad[MAX_FEATURES + 4] = {}, sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS],
+              sort_grad[MAX_FEATURES + 4] = {};
+        if (inside) {
+            const float* gp = grad_image + (int64_t(y) * width + x) * (nf + 4);
+            for (int c = 0; c < nf + 4; ++c) grad[c] = gp[c];
+        }
+        layer_grad_init(lg, l, grad, nf);
+        pixel_write(s, nf, sort_out, sort_aux);
+        sort_grad[nf + 2] = grad[nf + 2];
+        sort_grad[nf + 3] = grad[nf + 3];
+        pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
+    }
+    for (int batch_end = end; batch_end > start; batch_end -= BLOCK) {
+        const int batch_start = max(start, batch_end - BLOCK);
+        __syncthreads();
+        const int k_load = batch_start + int(threadIdx.x);
+        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
+        __syncthreads();
+        for (int k = batch_end - 1; k >= batch_start; --k) {
+            const int j = k - batch_start;
+            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+            for (int c = 0; c < Q; ++c) gq[c] = 0.f;
+            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
+            bool active = inside;
+            if (active) {
+                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
+                float rho, z, raw;
+                bool use3d, clamped;
+                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+                active = alpha > 0.f;
+                if (active) {
+                    float g_alpha, g_z, g_rho;
+                    layer_step_vjp(lg, alpha, z, b.feats[j], nf, limit, k, g_alpha, g_z, gf);
+                    if (k <= s.last) {
+                        float ga, gz, unused[MAX_FEATURES];
+                        composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, ga, gz, unused);
+                        g_alpha += ga;
+                        g_z += gz;
+                    }
+                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
+                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
+                }
             }
+            if (!__any_sync(0xffffffffu, active)) continue;
+            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
         }
     }
 }
@@ -238,8 +393,10 @@ void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, con
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
                                              torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
                                              torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
-                                             double near, double far, int64_t tile_size, bool poison) {
+                                             double near, double far, int64_t tile_size, bool poison,
+                                             double layer_tolerance) {
     check_inputs(center, opacity, params, feats, kind);
+    TORCH_CHECK(layer_tolerance >= 0, "rasterizer_cuda: layer_tolerance must be >= 0");
     TORCH_CHECK(tile_size == TILE_SIZE, "rasterizer_cuda: the CUDA kernels use ", TILE_SIZE, "x", TILE_SIZE, " tiles");
     check_cuda(box, "box", torch::kFloat64);
     check_cuda(visible, "visible", torch::kBool);
@@ -307,12 +464,21 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         last.fill_(std::numeric_limits<int32_t>::min());
         median_pos.fill_(std::numeric_limits<int32_t>::min());
     }
-    auto launch = kind == 0 ? forward_kernel<Kind::Surfel> : forward_kernel<Kind::Gaussian>;
-    launch<<<int(n_tiles), BLOCK, 0, stream>>>(
-        sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
-        opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
-        float(near), float(far), image.data_ptr<float>(), aux.data_ptr<float>(), last.data_ptr<int32_t>(),
-        median_pos.data_ptr<int32_t>());
+    if (layer_tolerance > 0) {
+        auto launch = kind == 0 ? forward_layered_kernel<Kind::Surfel> : forward_layered_kernel<Kind::Gaussian>;
+        launch<<<int(n_tiles), BLOCK, 0, stream>>>(
+            sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
+            opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
+            float(near), float(far), float(1.0 + layer_tolerance), image.data_ptr<float>(), aux.data_ptr<float>(),
+            last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
+    } else {
+        auto launch = kind == 0 ? forward_kernel<Kind::Surfel> : forward_kernel<Kind::Gaussian>;
+        launch<<<int(n_tiles), BLOCK, 0, stream>>>(
+            sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
+            opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
+            float(near), float(far), image.data_ptr<float>(), aux.data_ptr<float>(), last.data_ptr<int32_t>(),
+            median_pos.data_ptr<int32_t>());
+    }
     R2D_LAUNCH_CHECK();
     auto meta = torch::tensor({int64_t(tiles_x), int64_t(tiles_y), int64_t(TILE_SIZE)}, torch::kInt64);
     return {image, aux, last, median_pos, sorted, ranges, counts > 0, meta};
@@ -322,7 +488,8 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               torch::Tensor feats, int64_t kind, int64_t width, int64_t height,
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
-                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image) {
+                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
+                                              double layer_tolerance) {
     check_inputs(center, opacity, params, feats, kind);
     check_cuda(grad_image, "grad_image", torch::kFloat32);
     const c10::cuda::CUDAGuard guard(center.device());
@@ -340,6 +507,17 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     auto g_opacity = torch::zeros_like(opacity);
     auto g_params = torch::zeros_like(params);
     auto g_feats = torch::zeros_like(feats);
+    if (layer_tolerance > 0) {
+        auto launch = kind == 0 ? backward_layered_kernel<Kind::Surfel> : backward_layered_kernel<Kind::Gaussian>;
+        launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
+            sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
+            opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
+            float(near), float(far), float(1.0 + layer_tolerance), grad_image.data_ptr<float>(),
+            g_center.data_ptr<float>(), g_opacity.data_ptr<float>(), g_params.data_ptr<float>(),
+            g_feats.data_ptr<float>());
+        R2D_LAUNCH_CHECK();
+        return {g_center, g_opacity, g_params, g_feats};
+    }
     auto launch = kind == 0 ? backward_kernel<Kind::Surfel> : backward_kernel<Kind::Gaussian>;
     launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
         sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),

@@ -97,6 +97,25 @@ void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T*
     });
 }
 
+// Sums the per-thread gradient buffers (rows [center 2, opacity, params q, feats nf] per splat) of
+// the backward passes into the outputs: the CPU's stand-in for the kernels' atomics.
+template <typename T>
+void add_buffers(const std::vector<std::vector<T>>& buffers, int64_t n, int q, int nf, T* g_center, T* g_opacity,
+                 T* g_params, T* g_feats) {
+    const int stride = 3 + q + nf;
+    for (const std::vector<T>& buf : buffers) {
+        if (buf.empty()) continue;
+        for (int64_t i = 0; i < n; ++i) {
+            const T* b = buf.data() + int64_t(stride) * i;
+            g_center[2 * i] += b[0];
+            g_center[2 * i + 1] += b[1];
+            g_opacity[i] += b[2];
+            for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
+            for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
+        }
+    }
+}
+
 template <Kind K, typename T>
 void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
                     const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
@@ -144,17 +163,138 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
                 }
         }
     });
-    for (const std::vector<T>& buf : buffers) {
-        if (buf.empty()) continue;
-        for (int64_t i = 0; i < n; ++i) {
-            const T* b = buf.data() + int64_t(stride) * i;
-            g_center[2 * i] += b[0];
-            g_center[2 * i + 1] += b[1];
-            g_opacity[i] += b[2];
-            for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
-            for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
-        }
+    add_buffers(buffers, n, q, nf, g_center, g_opacity, g_params, g_feats);
+}
+
+// One (splat, pixel) evaluation: offset, rho, depth and alpha of splat i at pixel centre (pix_x, pix_y).
+template <typename T> struct Pair {
+    T dx, dy, rho, z, raw, alpha;
+    bool use3d, clamped;
+};
+
+template <Kind K, typename T>
+Pair<T> eval_pair(const T* center, const T* opacity, const T* params, int q, int32_t i, T pix_x, T pix_y, T near) {
+    Pair<T> p;
+    p.dx = pix_x - center[2 * i];
+    p.dy = pix_y - center[2 * i + 1];
+    rho_depth<K>(params + int64_t(q) * i, p.dx, p.dy, p.rho, p.z, p.use3d);
+    p.alpha = splat_alpha(p.rho, p.z, opacity[i], opacity_cutoff_sq(opacity[i]), near, p.raw, p.clamped);
+    return p;
+}
+
+// composite.composite_layered over one pixel's list [begin, end): pass 1 finds the nearest hit depth
+// (returned as the front limit), pass 2 runs the sort-order state (median, distortion) and the layers.
+template <Kind K, typename T>
+T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const T* center, const T* opacity, const T* params,
+               int q, const T* feats, int nf, T pix_x, T pix_y, T near, T far, T front_scale, PixelState<T>& s,
+               LayerState<T>& l) {
+    T nearest = std::numeric_limits<T>::infinity();
+    for (int32_t pos = begin; pos < end; ++pos) {
+        const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], pix_x, pix_y, near);
+        nearest_step(nearest, p.alpha, p.z);
     }
+    const T limit = nearest * front_scale;
+    pixel_init(s, false);
+    layer_init(l);
+    for (int32_t pos = begin; pos < end; ++pos) {
+        const int32_t i = sorted[pos];
+        const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
+        if (!s.done) composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
+        layer_step(l, p.alpha, p.z, feats + int64_t(nf) * i, nf, limit, pos);
+    }
+    return limit;
+}
+
+template <Kind K, typename T>
+void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats,
+                           int nf, int width, int height, T near, T far, T front_scale, T* image, T* aux,
+                           int32_t* last, int32_t* median_pos) {
+    const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
+    const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
+    const int ts = bins.tile_size, out_c = nf + 4;
+    at::parallel_for(0, int64_t(bins.tiles_x) * bins.tiles_y, 1, [&](int64_t t0, int64_t t1) {
+        for (int64_t tile = t0; tile < t1; ++tile) {
+            const int tx = int(tile % bins.tiles_x), ty = int(tile / bins.tiles_x);
+            for (int ly = 0; ly < ts; ++ly)
+                for (int lx = 0; lx < ts; ++lx) {
+                    const int x = tx * ts + lx, y = ty * ts + ly;
+                    if (x >= width || y >= height) continue;
+                    const int64_t pix = int64_t(y) * width + x;
+                    PixelState<T> s;
+                    LayerState<T> l;
+                    layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, q, feats,
+                                    nf, T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
+                    pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+                    layer_write(l, nf, image + pix * out_c);
+                    last[pix] = s.last;
+                    median_pos[pix] = s.median_pos;
+                }
+        }
+    });
+}
+
+// The backward of forward_tiles_layered. Each pixel re-runs its two forward passes (the layer sums
+// are not stored), then visits its whole list back to front: `layer_step_vjp` for the features, A
+// and D, `composite_step_vjp` (with zero feature/A/D gradients) for the median and distortion.
+template <Kind K, typename T>
+void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
+                            const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+                            int width, int height, T near, T far, T front_scale, const T* grad_image, T* g_center,
+                            T* g_opacity, T* g_params, T* g_feats) {
+    const int out_c = nf + 4, stride = 3 + q + nf;
+    const int threads = at::get_num_threads();
+    std::vector<std::vector<T>> buffers(threads);
+    at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
+        std::vector<T>& buf = buffers[at::get_thread_num()];
+        if (buf.empty()) buf.assign(size_t(n) * stride, T(0));
+        for (int64_t tile = t0; tile < t1; ++tile) {
+            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
+            const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
+            for (int ly = 0; ly < ts; ++ly)
+                for (int lx = 0; lx < ts; ++lx) {
+                    const int x = tx * ts + lx, y = ty * ts + ly;
+                    if (x >= width || y >= height) continue;
+                    const int64_t pix = int64_t(y) * width + x;
+                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
+                    PixelState<T> s;
+                    LayerState<T> l;
+                    const T limit = layered_pass<K>(sorted, begin, end, center, opacity, params, q, feats, nf, pix_x,
+                                                    pix_y, near, far, front_scale, s, l);
+                    const T* grad = grad_image + pix * out_c;
+                    LayerGrad<T> lg;
+                    layer_grad_init(lg, l, grad, nf);
+                    T sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS], sort_grad[MAX_FEATURES + 4] = {};
+                    pixel_write(s, nf, sort_out, sort_aux);
+                    sort_grad[nf + 2] = grad[nf + 2];
+                    sort_grad[nf + 3] = grad[nf + 3];
+                    PixelGrad<T> g;
+                    pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
+                    for (int32_t pos = end - 1; pos >= begin; --pos) {
+                        const int32_t i = sorted[pos];
+                        const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
+                        if (p.alpha <= T(0)) continue;
+                        const T* fi = feats + int64_t(nf) * i;
+                        T g_alpha, g_z, g_f[MAX_FEATURES];
+                        layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
+                        if (pos <= s.last) {
+                            T ga, gz, unused[MAX_FEATURES];
+                            composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, unused);
+                            g_alpha += ga;
+                            g_z += gz;
+                        }
+                        T g_o, g_rho, g_dx, g_dy;
+                        splat_alpha_vjp(p.rho, p.raw, opacity[i], p.clamped, g_alpha, g_o, g_rho);
+                        T* b = buf.data() + int64_t(stride) * i;
+                        rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy);
+                        b[0] -= g_dx;
+                        b[1] -= g_dy;
+                        b[2] += g_o;
+                        for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
+                    }
+                }
+        }
+    });
+    add_buffers(buffers, n, q, nf, g_center, g_opacity, g_params, g_feats);
 }
 
 void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
@@ -173,9 +313,11 @@ void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, con
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
                                              torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
                                              torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
-                                             double near, double far, int64_t tile_size, bool poison) {
+                                             double near, double far, int64_t tile_size, bool poison,
+                                             double layer_tolerance) {
     check_inputs(center, opacity, params, feats, int(kind));
     TORCH_CHECK(tile_size > 0, "rasterizer_cuda host: tile_size must be positive");
+    TORCH_CHECK(layer_tolerance >= 0, "rasterizer_cuda host: layer_tolerance must be >= 0");
     center = center.contiguous();
     opacity = opacity.contiguous();
     params = params.contiguous();
@@ -194,6 +336,13 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
     }
     AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_forward_host", [&] {
         using T = scalar_t;
+        if (layer_tolerance > 0) {
+            auto fn = kind == 0 ? forward_tiles_layered<Kind::Surfel, T> : forward_tiles_layered<Kind::Gaussian, T>;
+            fn(bins, center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
+               feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+               image.data_ptr<T>(), aux.data_ptr<T>(), last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
+            return;
+        }
         auto fn = kind == 0 ? forward_tiles<Kind::Surfel, T> : forward_tiles<Kind::Gaussian, T>;
         fn(bins, center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
            feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
@@ -207,7 +356,8 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               torch::Tensor feats, int64_t kind, int64_t width, int64_t height,
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
-                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image) {
+                                              torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
+                                              double layer_tolerance) {
     check_inputs(center, opacity, params, feats, int(kind));
     center = center.contiguous();
     opacity = opacity.contiguous();
@@ -222,6 +372,15 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     const int nf = int(feats.size(1));
     AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_backward_host", [&] {
         using T = scalar_t;
+        if (layer_tolerance > 0) {
+            auto fn = kind == 0 ? backward_tiles_layered<Kind::Surfel, T> : backward_tiles_layered<Kind::Gaussian, T>;
+            fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
+               center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
+               feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+               grad_image.data_ptr<T>(), g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(),
+               g_feats.data_ptr<T>());
+            return;
+        }
         auto fn = kind == 0 ? backward_tiles<Kind::Surfel, T> : backward_tiles<Kind::Gaussian, T>;
         fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
            center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)), feats.data_ptr<T>(),

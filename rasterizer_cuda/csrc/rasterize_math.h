@@ -308,4 +308,156 @@ R2D_HD void composite_step_vjp(PixelGrad<T>& g, T alpha, T z, const T* f, int nf
     g.transmittance = t_before;
 }
 
+
+// composite.front_layer, pass 1 of the layered compositing: the pixel's nearest hit depth.
+template <typename T> R2D_HD void nearest_step(T& nearest, T alpha, T z) {
+    if (alpha > T(0) && z < nearest) nearest = z;
+}
+
+// composite.front_layer: a hit splat is in the front layer when z <= limit = nearest * (1 + tolerance)
+// (`front_scale` = 1 + tolerance, rounded to T as the reference's scalar).
+template <typename T> R2D_HD bool in_front(T alpha, T z, T limit) { return alpha > T(0) && z <= limit; }
+
+// composite.composite_layered, one pixel: the front layer's alpha-weighted sums and the back
+// layer's front-to-back compositing (pass 2, beside `composite_step`'s state for median and distortion).
+template <typename T> struct LayerState {
+    T front_sum;                // S = sum_front alpha
+    T front_feat[MAX_FEATURES]; // sum_front alpha f
+    T front_depth;              // sum_front alpha z
+    T front_clear;              // prod_front (1 - alpha) = 1 - A_f
+    T back_transmittance;       // T of the back layer before its next splat
+    T back_feat[MAX_FEATURES];  // sum_back w f
+    T back_acc, back_depth;     // sum_back w, sum_back w z
+    int32_t back_last;          // list position of the last composited back splat, -1 = none
+    bool back_done;             // the back layer stopped at TRANSMITTANCE_THRESHOLD
+};
+
+template <typename T> R2D_HD void layer_init(LayerState<T>& l) {
+    l.front_sum = l.front_depth = l.back_acc = l.back_depth = T(0);
+    for (int k = 0; k < MAX_FEATURES; ++k) l.front_feat[k] = l.back_feat[k] = T(0);
+    l.front_clear = l.back_transmittance = T(1);
+    l.back_last = -1;
+    l.back_done = false;
+}
+
+template <typename T>
+R2D_HD void layer_step(LayerState<T>& l, T alpha, T z, const T* f, int nf, T limit, int32_t pos) {
+    if (alpha <= T(0)) return;
+    if (in_front(alpha, z, limit)) {
+        l.front_sum += alpha;
+#pragma unroll
+        for (int k = 0; k < MAX_FEATURES; ++k)
+            if (k < nf) l.front_feat[k] += alpha * f[k];
+        l.front_depth += alpha * z;
+        l.front_clear *= T(1) - alpha;
+        return;
+    }
+    if (l.back_done) return;
+    const T next = l.back_transmittance * (T(1) - alpha);
+    if (next < T(TRANSMITTANCE_THRESHOLD)) {
+        l.back_done = true;
+        return;
+    }
+    const T w = alpha * l.back_transmittance;
+#pragma unroll
+    for (int k = 0; k < MAX_FEATURES; ++k)
+        if (k < nf) l.back_feat[k] += w * f[k];
+    l.back_acc += w;
+    l.back_depth += w * z;
+    l.back_transmittance = next;
+    l.back_last = pos;
+}
+
+// Overwrites the features, A and D of a `pixel_write` output with the layered ones.
+template <typename T> R2D_HD void layer_write(const LayerState<T>& l, int nf, T* out) {
+    const T a_front = T(1) - l.front_clear;
+    const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
+    for (int k = 0; k < nf; ++k) out[k] = a_front * (l.front_feat[k] * inv) + l.front_clear * l.back_feat[k];
+    out[nf] = a_front + l.front_clear * l.back_acc;
+    out[nf + 1] = a_front * (l.front_depth * inv) + l.front_clear * l.back_depth;
+}
+
+// The backward of the layered features, A and D of one pixel, from its `LayerState` and the output
+// gradients (gF, gA, gD). With A_f = 1 - clear, F_f = sum a f / S, D_f = sum a z / S:
+// dL/dA_f = gF·(F_f - F_b) + gA (1 - A_b) + gD (D_f - D_b); a front splat gets
+// dL/dalpha = dL/dA_f clear / (1 - alpha) + (A_f / S) (gF·(f - F_f) + gD (z - D_f)),
+// dL/df = (A_f / S) alpha gF, dL/dz = (A_f / S) alpha gD; a back splat gets `composite_step_vjp`'s
+// gradients of the back layer's weights with (gF, gA, gD) scaled by clear.
+template <typename T> struct LayerGrad {
+    T g_feat[MAX_FEATURES];  // gF
+    T g_acc, g_depth;        // gA, gD
+    T clear;                 // 1 - A_f
+    T front_scale;           // A_f / S (0 without a front layer)
+    T g_front_opacity;       // dL/dA_f
+    T g_feat_dot_front;      // gF·F_f
+    T front_mean_depth;      // D_f
+    T back_transmittance;    // T of the back layer after the splat being visited (its final T at the start)
+    T behind;                // sum over the back splats after it of c w
+    int32_t back_last;
+};
+
+template <typename T> R2D_HD void layer_grad_init(LayerGrad<T>& g, const LayerState<T>& l, const T* grad, int nf) {
+    const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
+    g.clear = l.front_clear;
+    g.front_scale = (T(1) - l.front_clear) * inv;
+    g.g_acc = grad[nf];
+    g.g_depth = grad[nf + 1];
+    g.front_mean_depth = l.front_depth * inv;
+    T dot_front = T(0), dot_back = T(0);
+    for (int k = 0; k < MAX_FEATURES; ++k) {
+        g.g_feat[k] = k < nf ? grad[k] : T(0);
+        if (k < nf) {
+            dot_front += g.g_feat[k] * (l.front_feat[k] * inv);
+            dot_back += g.g_feat[k] * l.back_feat[k];
+        }
+    }
+    g.g_feat_dot_front = dot_front;
+    g.g_front_opacity = dot_front - dot_back + g.g_acc * (T(1) - l.back_acc) +
+                        g.g_depth * (g.front_mean_depth - l.back_depth);
+    g.back_transmittance = l.back_transmittance;
+    g.behind = T(0);
+    g.back_last = l.back_last;
+}
+
+// dL/dalpha, dL/dz and dL/df (into g_f) of the splat at `pos` through the layered features, A and D;
+// splats visited back to front (the back layer's running state needs that order).
+template <typename T>
+R2D_HD void layer_step_vjp(LayerGrad<T>& g, T alpha, T z, const T* f, int nf, T limit, int32_t pos, T& g_alpha,
+                           T& g_z, T* g_f) {
+    g_alpha = g_z = T(0);
+    for (int k = 0; k < MAX_FEATURES; ++k) g_f[k] = T(0);
+    if (alpha <= T(0)) return;
+    if (in_front(alpha, z, limit)) {
+        T dot = T(0);
+#pragma unroll
+        for (int k = 0; k < MAX_FEATURES; ++k) {
+            if (k < nf) {
+                dot += g.g_feat[k] * f[k];
+                g_f[k] = g.front_scale * alpha * g.g_feat[k];
+            }
+        }
+        g_alpha = g.g_front_opacity * g.clear / (T(1) - alpha) +
+                  g.front_scale * (dot - g.g_feat_dot_front + g.g_depth * (z - g.front_mean_depth));
+        g_z = g.front_scale * alpha * g.g_depth;
+        return;
+    }
+    if (pos > g.back_last) return;
+    const T one_minus = T(1) - alpha;
+    const T t_before = g.back_transmittance / one_minus;
+    const T w = alpha * t_before;
+    T c = g.g_acc + g.g_depth * z;
+#pragma unroll
+    for (int k = 0; k < MAX_FEATURES; ++k) {
+        if (k < nf) {
+            c += g.g_feat[k] * f[k];
+            g_f[k] = g.clear * w * g.g_feat[k];
+        }
+    }
+    c *= g.clear;
+    g_alpha = t_before * c - g.behind / one_minus;
+    g_z = g.clear * w * g.g_depth;
+    g.behind += c * w;
+    g.back_transmittance = t_before;
+}
+
 }  // namespace r2d

@@ -80,28 +80,33 @@ def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) 
     return torch.cat([out_feats, torch.stack([w.sum(1), (w * z).sum(1), median, distortion], dim=-1)], dim=-1)
 
 
-def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float, tolerance: float) -> Tensor:
-    """`composite` with EWA surface splatting's fuzzy z-buffer (Zwicker et al. 2001) for the colour.
-
-    The splats whose depth at the pixel is at most (1 + `tolerance`) times the pixel's nearest splat
-    depth form the front layer. Their features are averaged with the weights alpha_i, so the splats
-    of one surface are blended independently of their sort order, and the layer's opacity is
-    A_f = 1 - prod(1 - alpha_i). The splats behind it are composited front to back under it:
-    F = A_f F_front + (1 - A_f) F_back, A = A_f + (1 - A_f) A_back, depth sum likewise. The
-    median depth and distortion channels are `composite`'s. Same [T,P,F+4] layout as `composite`.
-    """
-    median, distortion = median_and_distortion(alpha, z, *sort_order_weights(alpha), near, far)
+def front_layer(alpha: Tensor, z: Tensor, tolerance: float) -> Tensor:
+    """(No-grad) mask [T,L,P] of the front layer: the splats hit at the pixel (alpha > 0) whose depth
+    is at most (1 + `tolerance`) times the pixel's nearest hit depth."""
     with torch.no_grad():
         hit = alpha > 0
         nearest = torch.where(hit, z, torch.full_like(z, float("inf"))).amin(dim=1, keepdim=True)
-        front = (hit & (z <= nearest * (1.0 + tolerance))).to(alpha.dtype)
+        return (hit & (z <= nearest * (1.0 + tolerance))).to(alpha.dtype)
+
+
+def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float, tolerance: float) -> Tensor:
+    """`composite` with EWA surface splatting's fuzzy z-buffer (Zwicker et al. 2001) for the colour.
+
+    The `front_layer` splats have their features averaged with the weights alpha_i, so the splats of
+    one surface are blended independently of their sort order, and the layer's opacity is
+    A_f = 1 - prod(1 - alpha_i). The splats behind it are composited front to back under it (with
+    `composite`'s stop at TRANSMITTANCE_THRESHOLD): F = A_f F_front + (1 - A_f) F_back,
+    A = A_f + (1 - A_f) A_back, depth sum likewise. The median depth and distortion channels are
+    `composite`'s. Same [T,P,F+4] layout as `composite`.
+    """
+    median, distortion = median_and_distortion(alpha, z, *sort_order_weights(alpha), near, far)
+    front = front_layer(alpha, z, tolerance)
     a_front = alpha * front
     norm = a_front.sum(1).clamp_min(1e-12)
     opacity_front = 1.0 - torch.prod(1.0 - a_front, dim=1)
     feats_front = torch.einsum("tlp,tlf->tpf", a_front, feats) / norm[..., None]
     depth_front = (a_front * z).sum(1) / norm
-    a_back = alpha * (1.0 - front)
-    w_back = a_back * torch.cumprod(1.0 - a_back, dim=1) / (1.0 - a_back)
+    w_back = sort_order_weights(alpha * (1.0 - front))[0]
     under = 1.0 - opacity_front
     out_feats = opacity_front[..., None] * feats_front + under[..., None] * torch.einsum("tlp,tlf->tpf", w_back, feats)
     acc = opacity_front + under * w_back.sum(1)

@@ -43,8 +43,8 @@ def rasterize_tiles(
 ) -> tuple[Tensor, Tensor]:
     """Composite all splats into an [H,W,F+4] buffer (features, A, D, median, distortion, see
     `composite`) and return it with the per-splat on-screen mask. `kind` ("surfel" | "gaussian")
-    picks the (splat, pixel) function; the compiled backends implement the same signature, without
-    `layer_tolerance` (> 0: `composite_layered`, in this reference only)."""
+    picks the (splat, pixel) function; `layer_tolerance` > 0 composites with `composite_layered`.
+    The compiled backends implement the same signature."""
     pair_fn = PAIR_FNS[kind]
     n, f = feats.shape
     dtype, device = feats.dtype, feats.device
