@@ -3,6 +3,7 @@
 Surfels on a unit sphere seen from distance 3, every output in the loss. Each configuration runs
 in a fresh subprocess so that peak RSS is its own. Usage:
     python benchmarks/bench_rasterizer.py [--repeats 5] [--threads 2] [--backend torch|host]
+        [--layer-tolerance T]   (T > 0: layered compositing, `rasterize_surfels(layer_tolerance=T)`)
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ CASES = [(5000, 96, 72), (20000, 128, 128), (50000, 160, 120), (100000, 320, 240
 CHILD = r"""
 import json, resource, statistics, sys, time, torch
 n, w, h, repeats, threads = map(int, sys.argv[1:6])
-backend = sys.argv[6]
+backend, tol = sys.argv[6], float(sys.argv[7])
 torch.set_num_threads(threads)
 from rasterizer_cuda import rasterize_surfels
 g = torch.Generator().manual_seed(0)
@@ -36,7 +37,7 @@ K = torch.tensor([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
 times = []
 for it in range(repeats + 2):
     t0 = time.perf_counter()
-    r = rasterize_surfels(means, quats, scales, opac, colors, view, K, w, h, backend=backend)
+    r = rasterize_surfels(means, quats, scales, opac, colors, view, K, w, h, backend=backend, layer_tolerance=tol)
     loss = r.rgb.sum() + r.normal.sum() + r.depth_median.sum() + r.depth_expected.sum() + r.distortion.sum()
     loss.backward()
     if it >= 2:
@@ -51,12 +52,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--backend", choices=["torch", "host"], default="torch")
+    ap.add_argument("--layer-tolerance", type=float, default=0.0, help="> 0: layered compositing")
     args = ap.parse_args()
     print("| surfels | image | fwd+bwd median (s) | min (s) | peak RSS (MB) |")
     print("|---|---|---|---|---|")
     for n, w, h in CASES:
         out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(w), str(h), str(args.repeats), str(args.threads),
-                              args.backend],
+                              args.backend, str(args.layer_tolerance)],
                              capture_output=True, text=True, check=True)
         r = json.loads(out.stdout.strip().splitlines()[-1])
         print(f"| {n} | {w}x{h} | {r['median_s']:.3f} | {r['min_s']:.3f} | {r['peak_rss_mb']:.0f} |", flush=True)

@@ -4,7 +4,7 @@
 2. runs the `gpu` parity tests (tests/test_rasterizer_cuda.py) and collects the worst errors,
 3. times forward+backward of `rasterize_surfels(backend="cuda")` against gsplat 1.4.0's
    `rasterization_2dgs` on identical inputs at DTU size (800x600; 100k, 300k, 1M surfels):
-   CUDA events, warm-up, median of many runs,
+   CUDA events, warm-up, median of many runs; ours also with layered compositing (layer_tolerance),
 and prints one table (also written as JSON next to --out). gsplat missing or failing to build is
 reported in the table, not fatal.
 
@@ -62,7 +62,7 @@ def time_fwd_bwd(step, warmup: int, iters: int) -> float:
     return statistics.median(times)
 
 
-def ours_step(inputs, viewmat, K, width, height):
+def ours_step(inputs, viewmat, K, width, height, layer_tolerance=0.0):
     from rasterizer_cuda import rasterize_surfels
 
     leaves = [t.requires_grad_(True) for t in inputs]
@@ -70,7 +70,8 @@ def ours_step(inputs, viewmat, K, width, height):
     def step():
         for t in leaves:
             t.grad = None
-        out = rasterize_surfels(*leaves, viewmat, K, width, height, near=0.2, far=100.0, backend="cuda")
+        out = rasterize_surfels(*leaves, viewmat, K, width, height, near=0.2, far=100.0, backend="cuda",
+                                layer_tolerance=layer_tolerance)
         loss = out.rgb.sum() + out.depth_expected.sum() + out.normal.sum() + out.distortion.sum() + out.alpha.sum()
         loss.backward()
 
@@ -136,7 +137,9 @@ def main() -> int:
     for n in args.sizes:
         inputs = scene(n)
         viewmat, K = camera(args.width, args.height)
-        row = {"surfels": n, "ours_ms": time_fwd_bwd(ours_step(inputs, viewmat, K, args.width, args.height), 5, args.iters)}
+        row = {"surfels": n, "ours_ms": time_fwd_bwd(ours_step(inputs, viewmat, K, args.width, args.height), 5, args.iters),
+               "ours_layered_ms": time_fwd_bwd(ours_step(inputs, viewmat, K, args.width, args.height, 0.007), 5,
+                                               args.iters)}
         if not report["gsplat"].startswith("not"):
             try:
                 row["gsplat_ms"] = time_fwd_bwd(gsplat_step(inputs, viewmat, K, args.width, args.height), 5, args.iters)
@@ -147,11 +150,11 @@ def main() -> int:
         print(row, flush=True)
     report["rows"] = rows
     print(f"\n{report['device']}, {args.width}x{args.height}, fwd+bwd median of {args.iters} (ms)")
-    print("| surfels | ours | gsplat 2DGS | gsplat / ours |\n|---|---|---|---|")
+    print("| surfels | ours | ours, layer_tolerance 0.007 | gsplat 2DGS | gsplat / ours |\n|---|---|---|---|---|")
     for r in rows:
         g = f"{r['gsplat_ms']:.2f}" if "gsplat_ms" in r else r.get("gsplat_error", report["gsplat"])
         s = f"{r['speedup']:.2f}x" if "speedup" in r else "-"
-        print(f"| {r['surfels']:,} | {r['ours_ms']:.2f} | {g} | {s} |")
+        print(f"| {r['surfels']:,} | {r['ours_ms']:.2f} | {r['ours_layered_ms']:.2f} | {g} | {s} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
     return 0 if report.get("parity_tests_rc", 0) == 0 else 1

@@ -34,7 +34,7 @@ def main() -> None:
     ap.add_argument("--stage1", type=Path, required=True)
     ap.add_argument("--scene", type=Path, required=True)
     ap.add_argument("--out", type=Path, default=Path("outputs/bench_refine"))
-    ap.add_argument("--faces", type=int, default=20000)
+    ap.add_argument("--faces", type=int, default=20000, help="decimate to this many faces first (0 = keep the mesh)")
     ap.add_argument("--iterations", type=int, default=600)
     ap.add_argument("--res-scale", type=float, default=0.5)
     ap.add_argument("--extra-args", default="", help="more ns-train flags, one string")
@@ -52,7 +52,9 @@ def main() -> None:
     seconds = time.time() - t0
     gt = o3d.io.read_triangle_mesh(str(args.scene / "gt_mesh.ply"))
     stage1 = o3d.io.read_triangle_mesh(str(args.stage1 / "stage1_mesh.ply"))
-    start = stage1.simplify_quadric_decimation(target_number_of_triangles=args.faces)  # what stage 2 starts from
+    start = o3d.geometry.TriangleMesh(stage1)  # what stage 2 starts from (refine/model.py: load_stage1_mesh)
+    if 0 < args.faces < len(stage1.triangles):
+        start = start.simplify_quadric_decimation(target_number_of_triangles=args.faces)
     start.remove_degenerate_triangles()
     start.remove_unreferenced_vertices()
     refined = o3d.io.read_triangle_mesh(str(args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"))
