@@ -84,6 +84,19 @@ template <int Q> struct SplatBatch {
     }
 };
 
+// This thread's pixel: the block is one TILE_SIZE x TILE_SIZE tile (blockIdx.x), one thread per pixel.
+struct TilePixel {
+    int tile, x, y;
+    bool inside;  // the tile may stick out of the image
+};
+
+__device__ __forceinline__ TilePixel tile_pixel(int tiles_x, int width, int height) {
+    const int tile = blockIdx.x;
+    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
+    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
+    return {tile, x, y, x < width && y < height};
+}
+
 // composite.composite over one tile: one thread per pixel, splats streamed through shared memory.
 template <Kind K>
 __global__ void __launch_bounds__(BLOCK)
@@ -94,10 +107,7 @@ forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ r
                int32_t* __restrict__ median_pos) {
     constexpr int Q = params_of<K>();
     __shared__ SplatBatch<Q> b;
-    const int tile = blockIdx.x;
-    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
-    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
-    const bool inside = x < width && y < height;
+    const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
     PixelState<float> s;
@@ -163,10 +173,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     constexpr int Q = params_of<K>();
     __shared__ SplatBatch<Q> b;
     __shared__ int32_t s_block_last;
-    const int tile = blockIdx.x;
-    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
-    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
-    const bool inside = x < width && y < height;
+    const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
 
@@ -216,49 +223,53 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     }
 }
 
-// composite.composite_layered over one tile's list [start, end), streamed twice through shared
-// memory: pass 1 the nearest hit depth, pass 2 the sort-order state (median, distortion) and the
-// layers. Returns the front limit. Every thread of the block must call it (it synchronises).
+// Streams the tile's list [start, end) through shared memory in batches and calls visit(slot, pos)
+// for each splat. Every thread of the block must call it (it synchronises).
+template <int Q, typename Visit>
+__device__ void stream_list(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int end,
+                            const float* __restrict__ center, const float* __restrict__ opacity,
+                            const float* __restrict__ params, const float* __restrict__ feats, int nf,
+                            const Visit& visit) {
+    for (int batch = start; batch < end; batch += BLOCK) {
+        __syncthreads();
+        const int k = batch + int(threadIdx.x);
+        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
+        __syncthreads();
+        const int count = min(BLOCK, end - batch);
+        for (int j = 0; j < count; ++j) visit(j, batch + j);
+    }
+}
+
+// composite.composite_layered over one tile's list [start, end), streamed twice: pass 1 the
+// nearest hit depth, pass 2 the sort-order state (median, distortion) and the layers. Returns the
+// front limit. Every thread of the block must call it.
 template <Kind K, int Q>
 __device__ float layered_pass(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int end,
                               const float* __restrict__ center, const float* __restrict__ opacity,
                               const float* __restrict__ params, const float* __restrict__ feats, int nf, float pix_x,
                               float pix_y, float near, float far, float front_scale, bool inside,
                               PixelState<float>& s, LayerState<float>& l) {
+    auto alpha_depth = [&](int j, float& z) {
+        float rho, raw;
+        bool use3d, clamped;
+        rho_depth<K>(b.params[j], pix_x - b.center[j][0], pix_y - b.center[j][1], rho, z, use3d);
+        return splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+    };
     float nearest = INFINITY;
-    for (int batch = start; batch < end; batch += BLOCK) {
-        __syncthreads();
-        const int k = batch + int(threadIdx.x);
-        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
-        __syncthreads();
-        const int count = min(BLOCK, end - batch);
-        for (int j = 0; j < count; ++j) {
-            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-            float rho, z, raw;
-            bool use3d, clamped;
-            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-            nearest_step(nearest, splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped), z);
-        }
-    }
+    stream_list(b, sorted, start, end, center, opacity, params, feats, nf, [&](int j, int) {
+        float z;
+        const float alpha = alpha_depth(j, z);
+        nearest_step(nearest, alpha, z);
+    });
     const float limit = nearest * front_scale;
     pixel_init(s, !inside);
     layer_init(l);
-    for (int batch = start; batch < end; batch += BLOCK) {
-        __syncthreads();
-        const int k = batch + int(threadIdx.x);
-        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
-        __syncthreads();
-        const int count = min(BLOCK, end - batch);
-        for (int j = 0; j < count; ++j) {
-            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-            float rho, z, raw;
-            bool use3d, clamped;
-            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-            const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-            if (!s.done) composite_step(s, alpha, z, b.feats[j], nf, batch + j, near, far);
-            layer_step(l, alpha, z, b.feats[j], nf, limit, batch + j);
-        }
-    }
+    stream_list(b, sorted, start, end, center, opacity, params, feats, nf, [&](int j, int pos) {
+        float z;
+        const float alpha = alpha_depth(j, z);
+        if (!s.done) composite_step(s, alpha, z, b.feats[j], nf, pos, near, far);
+        layer_step(l, alpha, z, b.feats[j], nf, limit, pos);
+    });
     return limit;
 }
 
@@ -273,10 +284,7 @@ forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __rest
                        float* __restrict__ aux, int32_t* __restrict__ last, int32_t* __restrict__ median_pos) {
     constexpr int Q = params_of<K>();
     __shared__ SplatBatch<Q> b;
-    const int tile = blockIdx.x;
-    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
-    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
-    const bool inside = x < width && y < height;
+    const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     PixelState<float> s;
     LayerState<float> l;
     layered_pass<K>(b, sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, feats, nf,
@@ -302,10 +310,7 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
                         float* __restrict__ g_feats) {
     constexpr int Q = params_of<K>();
     __shared__ SplatBatch<Q> b;
-    const int tile = blockIdx.x;
-    const int x = (tile % tiles_x) * TILE_SIZE + int(threadIdx.x) % TILE_SIZE;
-    const int y = (tile / tiles_x) * TILE_SIZE + int(threadIdx.x) / TILE_SIZE;
-    const bool inside = x < width && y < height;
+    const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
     PixelState<float> s;

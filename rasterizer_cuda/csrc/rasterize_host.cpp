@@ -63,109 +63,6 @@ Bins bin_splats(const torch::Tensor& box, const torch::Tensor& visible, const to
     return {sorted, ranges, on_screen, tiles_x, tiles_y, tile_size};
 }
 
-template <Kind K, typename T>
-void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
-                   int width, int height, T near, T far, T* image, T* aux, int32_t* last, int32_t* median_pos) {
-    const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
-    const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
-    const int ts = bins.tile_size, out_c = nf + 4;
-    at::parallel_for(0, int64_t(bins.tiles_x) * bins.tiles_y, 1, [&](int64_t t0, int64_t t1) {
-        for (int64_t tile = t0; tile < t1; ++tile) {
-            const int tx = int(tile % bins.tiles_x), ty = int(tile / bins.tiles_x);
-            for (int ly = 0; ly < ts; ++ly)
-                for (int lx = 0; lx < ts; ++lx) {
-                    const int x = tx * ts + lx, y = ty * ts + ly;
-                    if (x >= width || y >= height) continue;
-                    PixelState<T> s;
-                    pixel_init(s, false);
-                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
-                    for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
-                        const int32_t i = sorted[pos];
-                        const T dx = pix_x - center[2 * i], dy = pix_y - center[2 * i + 1];
-                        T rho, z, raw;
-                        bool use3d, clamped;
-                        rho_depth<K>(params + int64_t(q) * i, dx, dy, rho, z, use3d);
-                        const T alpha = splat_alpha(rho, z, opacity[i], opacity_cutoff_sq(opacity[i]), near, raw, clamped);
-                        composite_step(s, alpha, z, feats + int64_t(nf) * i, nf, pos, near, far);
-                    }
-                    pixel_write(s, nf, image + (int64_t(y) * width + x) * out_c,
-                                aux + (int64_t(y) * width + x) * AUX_CHANNELS);
-                    last[int64_t(y) * width + x] = s.last;
-                    median_pos[int64_t(y) * width + x] = s.median_pos;
-                }
-        }
-    });
-}
-
-// Sums the per-thread gradient buffers (rows [center 2, opacity, params q, feats nf] per splat) of
-// the backward passes into the outputs: the CPU's stand-in for the kernels' atomics.
-template <typename T>
-void add_buffers(const std::vector<std::vector<T>>& buffers, int64_t n, int q, int nf, T* g_center, T* g_opacity,
-                 T* g_params, T* g_feats) {
-    const int stride = 3 + q + nf;
-    for (const std::vector<T>& buf : buffers) {
-        if (buf.empty()) continue;
-        for (int64_t i = 0; i < n; ++i) {
-            const T* b = buf.data() + int64_t(stride) * i;
-            g_center[2 * i] += b[0];
-            g_center[2 * i + 1] += b[1];
-            g_opacity[i] += b[2];
-            for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
-            for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
-        }
-    }
-}
-
-template <Kind K, typename T>
-void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
-                    const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
-                    int height, T near, T far, const T* image, const T* aux, const int32_t* last,
-                    const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
-                    T* g_feats) {
-    // Per-thread gradient buffers (the CPU's stand-in for the kernels' atomics), summed at the end.
-    const int out_c = nf + 4, stride = 3 + q + nf;
-    const int threads = at::get_num_threads();
-    std::vector<std::vector<T>> buffers(threads);
-    at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
-        std::vector<T>& buf = buffers[at::get_thread_num()];
-        if (buf.empty()) buf.assign(size_t(n) * stride, T(0));
-        for (int64_t tile = t0; tile < t1; ++tile) {
-            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
-            for (int ly = 0; ly < ts; ++ly)
-                for (int lx = 0; lx < ts; ++lx) {
-                    const int x = tx * ts + lx, y = ty * ts + ly;
-                    if (x >= width || y >= height) continue;
-                    const int64_t pix = int64_t(y) * width + x;
-                    PixelGrad<T> g;
-                    pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf,
-                                    median_pos[pix]);
-                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
-                    for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
-                        const int32_t i = sorted[pos];
-                        const T* qi = params + int64_t(q) * i;
-                        const T dx = pix_x - center[2 * i], dy = pix_y - center[2 * i + 1];
-                        T rho, z, raw;
-                        bool use3d, clamped;
-                        rho_depth<K>(qi, dx, dy, rho, z, use3d);
-                        const T alpha = splat_alpha(rho, z, opacity[i], opacity_cutoff_sq(opacity[i]), near, raw, clamped);
-                        if (alpha <= T(0)) continue;
-                        T g_alpha, g_z, g_f[MAX_FEATURES];
-                        composite_step_vjp(g, alpha, z, feats + int64_t(nf) * i, nf, pos, near, far, g_alpha, g_z, g_f);
-                        T g_o, g_rho, g_dx, g_dy;
-                        splat_alpha_vjp(rho, raw, opacity[i], clamped, g_alpha, g_o, g_rho);
-                        T* b = buf.data() + int64_t(stride) * i;
-                        rho_depth_vjp<K>(qi, dx, dy, use3d, g_rho, g_z, b + 3, g_dx, g_dy);
-                        b[0] -= g_dx;
-                        b[1] -= g_dy;
-                        b[2] += g_o;
-                        for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
-                    }
-                }
-        }
-    });
-    add_buffers(buffers, n, q, nf, g_center, g_opacity, g_params, g_feats);
-}
-
 // One (splat, pixel) evaluation: offset, rho, depth and alpha of splat i at pixel centre (pix_x, pix_y).
 template <typename T> struct Pair {
     T dx, dy, rho, z, raw, alpha;
@@ -180,6 +77,109 @@ Pair<T> eval_pair(const T* center, const T* opacity, const T* params, int q, int
     rho_depth<K>(params + int64_t(q) * i, p.dx, p.dy, p.rho, p.z, p.use3d);
     p.alpha = splat_alpha(p.rho, p.z, opacity[i], opacity_cutoff_sq(opacity[i]), near, p.raw, p.clamped);
     return p;
+}
+
+// Calls fn(tile, x, y) for every pixel of the image, tile by tile, tiles in parallel (the CPU's
+// stand-in for one thread block per tile).
+template <typename Fn> void for_each_pixel(int tiles_x, int tiles_y, int ts, int width, int height, const Fn& fn) {
+    at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
+        for (int64_t tile = t0; tile < t1; ++tile) {
+            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
+            for (int ly = 0; ly < ts; ++ly)
+                for (int lx = 0; lx < ts; ++lx) {
+                    const int x = tx * ts + lx, y = ty * ts + ly;
+                    if (x < width && y < height) fn(tile, x, y);
+                }
+        }
+    });
+}
+
+// Per-thread gradient rows [center 2, opacity, params q, feats nf] per splat: the CPU's stand-in
+// for the kernels' atomics, summed into the outputs at the end.
+template <typename T> struct GradBuffers {
+    int64_t n;
+    int q, nf, stride;
+    std::vector<std::vector<T>> rows;
+
+    GradBuffers(int64_t n_, int q_, int nf_) : n(n_), q(q_), nf(nf_), stride(3 + q_ + nf_), rows(at::get_num_threads()) {}
+
+    // The calling thread's row of splat i (the thread's buffer is allocated on first use).
+    T* row(int32_t i) {
+        std::vector<T>& buf = rows[at::get_thread_num()];
+        if (buf.empty()) buf.assign(size_t(n) * stride, T(0));
+        return buf.data() + int64_t(stride) * i;
+    }
+
+    // dL/d(alpha, z, f) of one (splat, pixel) pair through splat_alpha and rho_depth into splat i's row.
+    template <Kind K> void add(const Pair<T>& p, const T* params, T opacity, int32_t i, T g_alpha, T g_z, const T* g_f) {
+        T g_o, g_rho, g_dx, g_dy;
+        splat_alpha_vjp(p.rho, p.raw, opacity, p.clamped, g_alpha, g_o, g_rho);
+        T* b = row(i);
+        rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy);
+        b[0] -= g_dx;
+        b[1] -= g_dy;
+        b[2] += g_o;
+        for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
+    }
+
+    void sum_into(T* g_center, T* g_opacity, T* g_params, T* g_feats) const {
+        for (const std::vector<T>& buf : rows) {
+            if (buf.empty()) continue;
+            for (int64_t i = 0; i < n; ++i) {
+                const T* b = buf.data() + int64_t(stride) * i;
+                g_center[2 * i] += b[0];
+                g_center[2 * i + 1] += b[1];
+                g_opacity[i] += b[2];
+                for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
+                for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
+            }
+        }
+    }
+};
+
+template <Kind K, typename T>
+void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+                   int width, int height, T near, T far, T* image, T* aux, int32_t* last, int32_t* median_pos) {
+    const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
+    const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
+    const int out_c = nf + 4;
+    for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
+        const int64_t pix = int64_t(y) * width + x;
+        PixelState<T> s;
+        pixel_init(s, false);
+        for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
+            const int32_t i = sorted[pos];
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+            composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
+        }
+        pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+        last[pix] = s.last;
+        median_pos[pix] = s.median_pos;
+    });
+}
+
+template <Kind K, typename T>
+void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
+                    const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
+                    int height, T near, T far, const T* image, const T* aux, const int32_t* last,
+                    const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
+                    T* g_feats) {
+    const int out_c = nf + 4;
+    GradBuffers<T> grads(n, q, nf);
+    for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
+        const int64_t pix = int64_t(y) * width + x;
+        PixelGrad<T> g;
+        pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf, median_pos[pix]);
+        for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
+            const int32_t i = sorted[pos];
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+            if (p.alpha <= T(0)) continue;
+            T g_alpha, g_z, g_f[MAX_FEATURES];
+            composite_step_vjp(g, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far, g_alpha, g_z, g_f);
+            grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
+        }
+    });
+    grads.sum_into(g_center, g_opacity, g_params, g_feats);
 }
 
 // composite.composite_layered over one pixel's list [begin, end): pass 1 finds the nearest hit depth
@@ -211,25 +211,17 @@ void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, 
                            int32_t* last, int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
     const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
-    const int ts = bins.tile_size, out_c = nf + 4;
-    at::parallel_for(0, int64_t(bins.tiles_x) * bins.tiles_y, 1, [&](int64_t t0, int64_t t1) {
-        for (int64_t tile = t0; tile < t1; ++tile) {
-            const int tx = int(tile % bins.tiles_x), ty = int(tile / bins.tiles_x);
-            for (int ly = 0; ly < ts; ++ly)
-                for (int lx = 0; lx < ts; ++lx) {
-                    const int x = tx * ts + lx, y = ty * ts + ly;
-                    if (x >= width || y >= height) continue;
-                    const int64_t pix = int64_t(y) * width + x;
-                    PixelState<T> s;
-                    LayerState<T> l;
-                    layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, q, feats,
-                                    nf, T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
-                    pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
-                    layer_write(l, nf, image + pix * out_c);
-                    last[pix] = s.last;
-                    median_pos[pix] = s.median_pos;
-                }
-        }
+    const int out_c = nf + 4;
+    for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
+        const int64_t pix = int64_t(y) * width + x;
+        PixelState<T> s;
+        LayerState<T> l;
+        layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, q, feats, nf,
+                        T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
+        pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+        layer_write(l, nf, image + pix * out_c);
+        last[pix] = s.last;
+        median_pos[pix] = s.median_pos;
     });
 }
 
@@ -241,60 +233,41 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
                             const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
                             int width, int height, T near, T far, T front_scale, const T* grad_image, T* g_center,
                             T* g_opacity, T* g_params, T* g_feats) {
-    const int out_c = nf + 4, stride = 3 + q + nf;
-    const int threads = at::get_num_threads();
-    std::vector<std::vector<T>> buffers(threads);
-    at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
-        std::vector<T>& buf = buffers[at::get_thread_num()];
-        if (buf.empty()) buf.assign(size_t(n) * stride, T(0));
-        for (int64_t tile = t0; tile < t1; ++tile) {
-            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
-            const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
-            for (int ly = 0; ly < ts; ++ly)
-                for (int lx = 0; lx < ts; ++lx) {
-                    const int x = tx * ts + lx, y = ty * ts + ly;
-                    if (x >= width || y >= height) continue;
-                    const int64_t pix = int64_t(y) * width + x;
-                    const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
-                    PixelState<T> s;
-                    LayerState<T> l;
-                    const T limit = layered_pass<K>(sorted, begin, end, center, opacity, params, q, feats, nf, pix_x,
-                                                    pix_y, near, far, front_scale, s, l);
-                    const T* grad = grad_image + pix * out_c;
-                    LayerGrad<T> lg;
-                    layer_grad_init(lg, l, grad, nf);
-                    T sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS], sort_grad[MAX_FEATURES + 4] = {};
-                    pixel_write(s, nf, sort_out, sort_aux);
-                    sort_grad[nf + 2] = grad[nf + 2];
-                    sort_grad[nf + 3] = grad[nf + 3];
-                    PixelGrad<T> g;
-                    pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
-                    for (int32_t pos = end - 1; pos >= begin; --pos) {
-                        const int32_t i = sorted[pos];
-                        const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
-                        if (p.alpha <= T(0)) continue;
-                        const T* fi = feats + int64_t(nf) * i;
-                        T g_alpha, g_z, g_f[MAX_FEATURES];
-                        layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
-                        if (pos <= s.last) {
-                            T ga, gz, unused[MAX_FEATURES];
-                            composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, unused);
-                            g_alpha += ga;
-                            g_z += gz;
-                        }
-                        T g_o, g_rho, g_dx, g_dy;
-                        splat_alpha_vjp(p.rho, p.raw, opacity[i], p.clamped, g_alpha, g_o, g_rho);
-                        T* b = buf.data() + int64_t(stride) * i;
-                        rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy);
-                        b[0] -= g_dx;
-                        b[1] -= g_dy;
-                        b[2] += g_o;
-                        for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
-                    }
-                }
+    const int out_c = nf + 4;
+    GradBuffers<T> grads(n, q, nf);
+    for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
+        const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
+        const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
+        PixelState<T> s;
+        LayerState<T> l;
+        const T limit = layered_pass<K>(sorted, begin, end, center, opacity, params, q, feats, nf, pix_x, pix_y, near,
+                                        far, front_scale, s, l);
+        const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
+        LayerGrad<T> lg;
+        layer_grad_init(lg, l, grad, nf);
+        T sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS], sort_grad[MAX_FEATURES + 4] = {};
+        pixel_write(s, nf, sort_out, sort_aux);
+        sort_grad[nf + 2] = grad[nf + 2];
+        sort_grad[nf + 3] = grad[nf + 3];
+        PixelGrad<T> g;
+        pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
+        for (int32_t pos = end - 1; pos >= begin; --pos) {
+            const int32_t i = sorted[pos];
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
+            if (p.alpha <= T(0)) continue;
+            const T* fi = feats + int64_t(nf) * i;
+            T g_alpha, g_z, g_f[MAX_FEATURES];
+            layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
+            if (pos <= s.last) {
+                T ga, gz, unused[MAX_FEATURES];
+                composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, unused);
+                g_alpha += ga;
+                g_z += gz;
+            }
+            grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
         }
     });
-    add_buffers(buffers, n, q, nf, g_center, g_opacity, g_params, g_feats);
+    grads.sum_into(g_center, g_opacity, g_params, g_feats);
 }
 
 void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
