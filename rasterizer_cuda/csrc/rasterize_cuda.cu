@@ -159,6 +159,49 @@ __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, f
     }
 }
 
+// The back-to-front pass of a backward kernel over list positions [start, stop), batch by batch
+// through shared memory: for each splat at k <= my_last with alpha > 0 at this pixel,
+// vjp(slot, k, alpha, z, g_alpha, g_z, g_f) gives the compositing gradients, which go through
+// splat_alpha and rho_depth and are added once per warp. Every thread of the block must call it.
+template <Kind K, int Q, typename Vjp>
+__device__ void backward_list(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int stop, int my_last,
+                              bool inside, float pix_x, float pix_y, float near, const float* __restrict__ center,
+                              const float* __restrict__ opacity, const float* __restrict__ params,
+                              const float* __restrict__ feats, int nf, float* __restrict__ g_center,
+                              float* __restrict__ g_opacity, float* __restrict__ g_params,
+                              float* __restrict__ g_feats, const Vjp& vjp) {
+    for (int batch_end = stop; batch_end > start; batch_end -= BLOCK) {
+        const int batch_start = max(start, batch_end - BLOCK);
+        __syncthreads();
+        const int k_load = batch_start + int(threadIdx.x);
+        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
+        __syncthreads();
+        for (int k = batch_end - 1; k >= batch_start; --k) {
+            const int j = k - batch_start;
+            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+            for (int c = 0; c < Q; ++c) gq[c] = 0.f;
+            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
+            bool active = inside && k <= my_last;
+            if (active) {
+                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
+                float rho, z, raw;
+                bool use3d, clamped;
+                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+                active = alpha > 0.f;
+                if (active) {
+                    float g_alpha, g_z, g_rho;
+                    vjp(j, k, alpha, z, g_alpha, g_z, gf);
+                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
+                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
+                }
+            }
+            if (!__any_sync(0xffffffffu, active)) continue;
+            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
+        }
+    }
+}
+
 // The backward of forward_kernel: back to front from each pixel's last composited splat; the
 // per-splat gradients of a warp are summed with shuffles, then added once per warp.
 template <Kind K>
@@ -191,36 +234,11 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     __syncthreads();
     const int stop = s_block_last + 1;
 
-    for (int batch_end = stop; batch_end > start; batch_end -= BLOCK) {
-        const int batch_start = max(start, batch_end - BLOCK);
-        __syncthreads();
-        const int k_load = batch_start + int(threadIdx.x);
-        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
-        __syncthreads();
-        for (int k = batch_end - 1; k >= batch_start; --k) {
-            const int j = k - batch_start;
-            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
-            for (int c = 0; c < Q; ++c) gq[c] = 0.f;
-            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
-            bool active = inside && k <= my_last;
-            if (active) {
-                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-                float rho, z, raw;
-                bool use3d, clamped;
-                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-                active = alpha > 0.f;
-                if (active) {
-                    float g_alpha, g_z, g_rho;
-                    composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, g_alpha, g_z, gf);
-                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
-                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
-                }
-            }
-            if (!__any_sync(0xffffffffu, active)) continue;
-            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
-        }
-    }
+    backward_list<K>(b, sorted, start, stop, my_last, inside, pix_x, pix_y, near, center, opacity, params, feats, nf,
+                     g_center, g_opacity, g_params, g_feats,
+                     [&](int j, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
+                         composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, g_alpha, g_z, gf);
+                     });
 }
 
 // Streams the tile's list [start, end) through shared memory in batches and calls visit(slot, pos)
@@ -332,42 +350,17 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
         sort_grad[nf + 3] = grad[nf + 3];
         pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
     }
-    for (int batch_end = end; batch_end > start; batch_end -= BLOCK) {
-        const int batch_start = max(start, batch_end - BLOCK);
-        __syncthreads();
-        const int k_load = batch_start + int(threadIdx.x);
-        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
-        __syncthreads();
-        for (int k = batch_end - 1; k >= batch_start; --k) {
-            const int j = k - batch_start;
-            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
-            for (int c = 0; c < Q; ++c) gq[c] = 0.f;
-            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
-            bool active = inside;
-            if (active) {
-                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-                float rho, z, raw;
-                bool use3d, clamped;
-                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-                active = alpha > 0.f;
-                if (active) {
-                    float g_alpha, g_z, g_rho;
-                    layer_step_vjp(lg, alpha, z, b.feats[j], nf, limit, k, g_alpha, g_z, gf);
-                    if (k <= s.last) {
-                        float ga, gz, unused[MAX_FEATURES];
-                        composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, ga, gz, unused);
-                        g_alpha += ga;
-                        g_z += gz;
-                    }
-                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
-                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
-                }
-            }
-            if (!__any_sync(0xffffffffu, active)) continue;
-            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
-        }
-    }
+    backward_list<K>(b, sorted, start, end, end - 1, inside, pix_x, pix_y, near, center, opacity, params, feats, nf,
+                     g_center, g_opacity, g_params, g_feats,
+                     [&](int j, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
+                         layer_step_vjp(lg, alpha, z, b.feats[j], nf, limit, k, g_alpha, g_z, gf);
+                         if (k <= s.last) {
+                             float ga, gz, unused[MAX_FEATURES];
+                             composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, ga, gz, unused);
+                             g_alpha += ga;
+                             g_z += gz;
+                         }
+                     });
 }
 
 void check_cuda(const torch::Tensor& t, const char* name, c10::ScalarType dtype) {
