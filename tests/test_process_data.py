@@ -75,11 +75,17 @@ def test_rendered_views_register_and_match_the_true_cameras(rendered, tmp_path):
     assert mask[int(v), int(u)] == 255
 
 
-def test_synth_with_pycolmap_points_on_the_surface(tmp_path):
+def test_synth_with_pycolmap_points_and_poses(tmp_path):
     scene = tmp_path / "scene"
-    write_scene(scene, SynthConfig(views=12, width=480, height=360, background="plane", texture="coffee", sfm="pycolmap"))
-    info = json.loads((scene / "transforms.json").read_text())["sugar2d_synth"]["sfm_result"]
+    write_scene(scene, SynthConfig(views=12, width=480, height=360, background="plane", texture="coffee", sfm="pycolmap",
+                                   poses="sfm"))
+    meta = json.loads((scene / "transforms.json").read_text())
+    info = meta["sugar2d_synth"]["sfm_result"]
     assert info["registered"] == 12 and info["camera_center_error_max"] < 0.03  # cameras at distance 3
+    for frame in meta["frames"]:  # SfM's cameras in the GT frame, the true ones kept for evaluation
+        sfm, true = np.array(frame["transform_matrix"]), np.array(frame["gt_transform_matrix"])
+        assert 0 < np.linalg.norm(sfm[:3, 3] - true[:3, 3]) < 0.03
+        assert np.abs(sfm[:3, :3] - true[:3, :3]).max() < 0.02 and abs(frame["fl_x"] / meta["fl_x"] - 1) < 0.02
     pts = np.asarray(o3d.io.read_point_cloud(str(scene / "sparse_pc.ply")).points)
     obj = pts[pts[:, 2] > -0.9]  # above the ground plane (at the object's lowest point)
     mesh = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply"))

@@ -225,3 +225,11 @@ def test_priors_required_unless_turned_off():
     with pytest.raises(ValueError, match="fewer than 4"):
         Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0).setup(
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})
+
+
+def test_the_confidence_weight_needs_confidence_maps():
+    with pytest.raises(ValueError, match="normal_prior_confidence: the scene's priors have no normal confidence"):
+        Sugar2DModelConfig(normal_prior_confidence=True).setup(
+            scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
+            metadata={"prior_views": lambda: [], "has_prior_confidence": False},
+            seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))

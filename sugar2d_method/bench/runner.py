@@ -35,7 +35,7 @@ class BenchSettings:
     refine_iterations: Optional[int] = None  # sugar2d stage-2 iterations (None: 8k)
     res_scale: float = 1.0  # pipeline.datamanager.camera-res-scale-factor
     dtu_root: Optional[Path] = None  # DTU ground truth (ObsMask/, Points/stl/) for DTU scans
-    prior_model: Optional[Path] = None  # Metric3D ONNX for scenes without priors
+    prior_model: Optional[str] = None  # Metric3D ONNX file or name for scenes without priors (default: metric3d-vit-small)
     extra_args: List[str] = field(default_factory=list)  # appended to every ns-train call
     refine_target_faces: int = 0  # sugar2d stage 2: decimation target (0 = the stage-1 mesh as is)
     dataparser_args: List[str] = field(default_factory=list)  # after the dataparser subcommand

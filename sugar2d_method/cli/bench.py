@@ -27,7 +27,7 @@ class BenchArgs:
     refine_iterations: Optional[int] = None  # sugar2d stage 2 (default 8k)
     res_scale: float = 1.0  # camera-res-scale-factor for training
     dtu_root: Optional[Path] = None  # DTU GT folder (ObsMask/, Points/stl/) for DTU scans
-    prior_model: Optional[Path] = None  # Metric3D ONNX for scenes without priors
+    prior_model: Optional[str] = None  # Metric3D ONNX file or name for scenes without priors (default: metric3d-vit-small)
     refine_target_faces: int = 0  # sugar2d stage 2: decimate the stage-1 mesh to this many faces (0 = keep)
     extra_args: str = ""  # appended to every ns-train call (one string, split like a shell: "--a 1 --b 2")
     dataparser_args: str = ""  # after the dataparser subcommand of every ns-train call (e.g. "--eval-mode all")

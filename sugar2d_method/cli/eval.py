@@ -13,8 +13,9 @@ import tyro
 
 from sugar2d_method.cli.common import run_cli
 from sugar2d_method.eval.dtu import evaluate_dtu
-from sugar2d_method.eval.mesh_metrics import MeshMetrics, compare_meshes
-from sugar2d_method.eval.oracle import oracle
+from sugar2d_method.eval.mesh_metrics import MeshMetrics
+from sugar2d_method.eval.object_crop import Flatness, ObjectRegion, compare_in_region, ground_flatness
+from sugar2d_method.eval.oracle import load_transforms, oracle
 from sugar2d_method.mesh.tsdf import TSDFConfig
 
 
@@ -27,6 +28,7 @@ class MeshCmd:
     samples: int = 200000  # area-weighted surface samples per mesh
     seed: int = 0
     json: Optional[Path] = None  # also write the figures as JSON here ("-" = stdout only JSON)
+    scene: Optional[Path] = None  # a sugar2d-synth scene with a ground: evaluate the object crop, and the ground's flatness
 
 
 @dataclass
@@ -88,7 +90,7 @@ def read_mesh(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
 
 
-def table(m: MeshMetrics) -> str:
+def table(m: MeshMetrics, flat: Optional[Flatness] = None) -> str:
     rows = [("accuracy (pred->gt)", m.accuracy, m.accuracy_rel), ("completeness (gt->pred)", m.completeness, m.completeness_rel),
             ("Chamfer", m.chamfer, m.chamfer_rel)]
     lines = [f"{'metric':<26}{'absolute':>12}{'/ diagonal':>12}"]
@@ -98,6 +100,8 @@ def table(m: MeshMetrics) -> str:
               f"{'recall @0.5% / @1%':<26}{m.recall_0_5:>12.4f}{m.recall_1:>12.4f}",
               f"{'normal consistency':<26}{m.normal_consistency:>12.4f}",
               f"{'GT bbox diagonal':<26}{m.diagonal:>12.6f}"]
+    if flat is not None:
+        lines.append(f"{'ground height rms (ring)':<26}{flat.rms:>12.6f}{flat.rms_rel:>12.6f}  ({flat.samples} samples)")
     return "\n".join(lines)
 
 
@@ -119,8 +123,14 @@ def entrypoint() -> None:
         if isinstance(cmd, MeshCmd):
             gt_v, gt_f = read_mesh(cmd.gt, "gt")
             pr_v, pr_f = read_mesh(cmd.pred, "pred")
-            m = compare_meshes(gt_v, gt_f, pr_v, pr_f, samples=cmd.samples, seed=cmd.seed)
-            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict()}, table(m), cmd.json)
+            region = None
+            if cmd.scene is not None:
+                region = ObjectRegion.from_meta(load_transforms(cmd.scene))
+                if region is None:
+                    raise ValueError(f"--scene: {cmd.scene}/transforms.json records no ground and object box (sugar2d-synth --background plane)")
+            m, flat = compare_in_region(gt_v, gt_f, pr_v, pr_f, region, samples=cmd.samples, seed=cmd.seed)
+            extra = flat.as_dict() if flat is not None else {}
+            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat), cmd.json)
         elif isinstance(cmd, DTUCmd):
             r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
             text = f"scan {cmd.scan}: accuracy {r.accuracy:.3f} mm, completeness {r.completeness:.3f} mm, Chamfer {r.chamfer:.3f} mm"
@@ -135,7 +145,10 @@ def entrypoint() -> None:
             m, settings, mesh = oracle(cmd.scene, cmd.tsdf, cmd.samples)
             if cmd.save_mesh is not None:
                 o3d.io.write_triangle_mesh(str(cmd.save_mesh), mesh)
-            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict()}, table(m), cmd.json)
+            region = ObjectRegion.from_meta(load_transforms(cmd.scene))
+            flat = ground_flatness(np.asarray(mesh.vertices), np.asarray(mesh.triangles), region, cmd.samples) if region else None
+            extra = flat.as_dict() if flat is not None else {}
+            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict(), **extra}, table(m, flat), cmd.json)
 
     run_cli("sugar2d-eval", main)
 

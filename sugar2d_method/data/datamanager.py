@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import copy
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Literal, Optional, Type
@@ -59,7 +58,7 @@ class Sugar2DDataManagerConfig(FullImageDatamanagerConfig):
     _target: Type = field(default_factory=lambda: Sugar2DDataManager)
     load_priors: bool = True  # serve prior depth/normal maps (paper §2.1); off for plain 2DGS
     priors_dir: Optional[Path] = None  # folder with depth/ and normal/; default <data>/priors
-    prior_model: Optional[Path] = None  # Metric3D ONNX file: writes missing priors first (else $SUGAR2D_METRIC3D_ONNX)
+    prior_model: Optional[str] = None  # Metric3D ONNX file or name for missing priors (else $SUGAR2D_METRIC3D_ONNX, else metric3d-vit-small)
 
 
 PLAIN_2DGS_FLAGS = ("--pipeline.datamanager.load-priors False --pipeline.model.lambda-normal-prior 0 "
@@ -82,6 +81,7 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         meta["dataparser_scale"] = float(self.train_dataparser_outputs.dataparser_scale)
         meta["camera_centers"] = self.train_dataset.cameras.camera_to_worlds[:, :3, 3].numpy()
         meta["has_masks"] = self.train_dataparser_outputs.mask_filenames is not None
+        meta["has_prior_confidence"] = self._priors is not None and self._priors.confidence is not None
         if self._priors is not None:
             self.train_dataset.metadata["prior_views"] = self.prior_views
         elif self.config.load_priors:
@@ -111,18 +111,25 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
             try:
                 self._priors = find_prior_files(self._prior_root(), paths, sizes)
             except ValueError as exc:
-                model = self.config.prior_model or os.environ.get("SUGAR2D_METRIC3D_ONNX")
-                if not model:
-                    raise ValueError(f"{exc}. Write priors with `sugar2d-priors --data SCENE --model metric3d.onnx` "
-                                     "(or pass --pipeline.datamanager.prior-model), or train plain 2DGS without "
+                from nerfstudio.utils.rich_utils import CONSOLE
+
+                from sugar2d_method.priors.model_hub import KNOWN_MODELS, model_spec, resolve_model
+
+                spec = model_spec(self.config.prior_model)
+                CONSOLE.log(f"no priors in {self._prior_root()} yet: predicting them with {spec}"
+                            + (" (downloaded once into the cache if it is not there)" if spec in KNOWN_MODELS else ""))
+                try:
+                    model = resolve_model(spec)
+                except ValueError as why:
+                    raise ValueError(f"{exc}; predicting them failed: {why}. Write priors with `sugar2d-priors --data SCENE` "
+                                     "(--model NAME|FILE, or --import-depth DIR for your own), or train plain 2DGS without "
                                      f"priors: {PLAIN_2DGS_FLAGS}") from None
-                self._generate_priors(Path(model), splits)
+                self._generate_priors(model, splits)
                 self._priors = find_prior_files(self._prior_root(), paths, sizes)
             self._priors_checked = True
         return self._priors
 
     def _generate_priors(self, model_path: Path, splits: List[DataparserOutputs]) -> None:
-        from nerfstudio.utils.rich_utils import CONSOLE
         from rich.progress import track
 
         from sugar2d_method.priors.generate import generate_priors
@@ -140,7 +147,6 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
         cameras = [o.cameras[i : i + 1] for o, i in index]
         Ks = np.array([c.get_intrinsics_matrices()[0].numpy() for c in cameras])
         c2ws = np.array([c.camera_to_worlds[0].numpy() for c in cameras])
-        CONSOLE.log(f"writing Metric3D priors for {len(paths)} images into {self._prior_root()}")
         generate_priors(self._prior_root(), Metric3D(model_path), paths, Ks, c2ws,
                         splits[0].metadata["points3D_xyz"].numpy(), float(splits[0].dataparser_scale),
                         progress=lambda it: track(it, description="Metric3D priors"),
@@ -169,7 +175,7 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
                     fit_undistorted_priors(dataset.stems[idx], data)
                 else:
                     undistort_priors(original[idx].reshape(()), data)
-                for key in ("prior_depth", "prior_normal"):
+                for key in [k for k in data if k.startswith("prior_")]:
                     data[key] = data[key].to(self.device)
         return cached
 
@@ -217,21 +223,23 @@ def fit_undistorted_priors(stem: str, data: Dict[str, torch.Tensor]) -> None:
         return
     if abs(ph * w - pw * h) > max(h, w):
         raise ValueError(f"priors/{stem}.npy: {ph}x{pw} (undistorted frame), but the undistorted image is {h}x{w}")
-    for key in ("prior_depth", "prior_normal"):
+    for key in [k for k in data if k.startswith("prior_")]:
         arr = data[key].numpy()
         arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST).reshape(h, w, -1)
         data[key] = torch.from_numpy(np.ascontiguousarray(arr))
 
 
 def undistort_priors(camera: Cameras, data: Dict[str, torch.Tensor]) -> None:
-    """Undistort `prior_depth`/`prior_normal` of `data` in place exactly as nerfstudio undistorted
-    its image (same function and camera); depth is kept only where no invalid pixel was blended in."""
+    """Undistort `prior_depth`/`prior_normal` (and `prior_confidence`) of `data` in place exactly as
+    nerfstudio undistorted its image (same function and camera); depth and confidence are kept only
+    where no invalid pixel was blended in."""
     if camera.distortion_params is None or torch.all(camera.distortion_params == 0):
         return
     dist = camera.distortion_params.numpy()
     depth = data["prior_depth"].numpy()[..., 0]
     valid = (depth > 0).astype(np.float32)
-    stacked = np.stack([depth, valid, np.zeros_like(depth)], axis=-1)
+    confidence = data["prior_confidence"].numpy()[..., 0] if "prior_confidence" in data else np.zeros_like(depth)
+    stacked = np.stack([depth, valid, confidence], axis=-1)
     _, stacked, _ = _undistort_image(camera, dist.copy(), {}, stacked, camera.get_intrinsics_matrices().numpy())
     _, normal, _ = _undistort_image(camera, dist.copy(), {}, data["prior_normal"].numpy(),
                                     camera.get_intrinsics_matrices().numpy())
@@ -242,3 +250,5 @@ def undistort_priors(camera: Cameras, data: Dict[str, torch.Tensor]) -> None:
         raise ValueError(f"priors: undistorted prior is {depth.shape}, image is {tuple(data['image'].shape[:2])}")
     data["prior_depth"] = torch.from_numpy(depth[..., None])
     data["prior_normal"] = torch.from_numpy(np.ascontiguousarray(normal))
+    if "prior_confidence" in data:
+        data["prior_confidence"] = torch.from_numpy(np.where(stacked[..., 1:2] > 0.999, stacked[..., 2:3], 0.0).astype(np.float32))

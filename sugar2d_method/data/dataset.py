@@ -15,7 +15,8 @@ from .priors import PriorFiles, image_stems, load_prior
 
 class Sugar2DDataset(InputDataset):
     """nerfstudio's InputDataset plus `prior_depth` [H,W,1] (in nerfstudio's scaled frame) and
-    `prior_normal` [H,W,3] (OpenCV camera frame), resized like the image (nearest neighbour).
+    `prior_normal` [H,W,3] (OpenCV camera frame), and `prior_confidence` [H,W,1] where the scene has
+    normal confidences, resized like the image (nearest neighbour).
     Maps already in the undistorted frame are served as stored; the datamanager fits them to the
     undistorted image."""
 
@@ -31,7 +32,10 @@ class Sugar2DDataset(InputDataset):
         stem = self.stems[data["image_idx"]]
         h, w = data["image"].shape[:2]
         out = {}
-        for kind, files in (("depth", self.priors.depth), ("normal", self.priors.normal)):
+        kinds = [("depth", self.priors.depth), ("normal", self.priors.normal)]
+        if self.priors.confidence is not None:
+            kinds.append(("confidence", self.priors.confidence))
+        for kind, files in kinds:
             arr = load_prior(files[stem], kind)
             if arr.shape[:2] != (h, w) and stem not in self.priors.undistorted:
                 arr = cv2.resize(arr, (w, h), interpolation=cv2.INTER_NEAREST).reshape(h, w, -1)

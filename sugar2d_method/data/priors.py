@@ -6,6 +6,9 @@ Layout (any prior source may write it; `sugar2d-synth --priors` and the Metric3D
                                          scale-corrected; 0 or non-finite = no prior there
   <data>/priors/normal/<image stem>.npy  float32 [H,W,3] unit normal in the OpenCV camera frame
                                          (x right, y down, z forward), facing the camera; 0 = none
+  <data>/priors/confidence/<image stem>.npy  optional: float32 [H,W] normal confidence (Metric3D's κ,
+                                         higher = surer; a weight of Ln with
+                                         --pipeline.model.normal-prior-confidence); all images or none
 [H,W] is the size of the image file on disk (before nerfstudio's undistortion or down-scaling),
 except for images that `priors/manifest.json` lists with `"frame": "undistorted"` (what
 `sugar2d-priors` writes for a camera with lens distortion: the network saw the undistorted image,
@@ -17,14 +20,15 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Dict, List, Sequence
+from typing import Dict, List, Optional, Sequence
 
 import json
 
 import numpy as np
 
 PRIOR_KINDS = ("depth", "normal")
-PRIOR_CHANNELS = {"depth": None, "normal": 3}
+OPTIONAL_KINDS = ("confidence",)
+PRIOR_CHANNELS = {"depth": None, "normal": 3, "confidence": None}
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,7 @@ class PriorFiles:
     depth: Dict[str, Path]
     normal: Dict[str, Path]
     undistorted: frozenset = frozenset()  # stems whose maps are in the undistorted training frame
+    confidence: Optional[Dict[str, Path]] = None  # normal confidence maps, when the source predicted them
 
 
 def undistorted_stems(root: Path) -> frozenset:
@@ -70,8 +75,10 @@ def find_prior_files(root: Path, image_paths: Sequence[Path], image_sizes: Seque
     stems = image_stems(image_paths)
     undistorted = undistorted_stems(root)
     found: Dict[str, Dict[str, Path]] = {}
-    for kind in PRIOR_KINDS:
+    for kind in PRIOR_KINDS + OPTIONAL_KINDS:
         folder = root / kind
+        if kind in OPTIONAL_KINDS and not (folder.is_dir() and any(folder.glob("*.npy"))):
+            continue
         if not folder.is_dir():
             raise ValueError(f"{folder}: prior folder not found (expected {kind} priors <image stem>.npy for every image; "
                              "see sugar2d_method/data/priors.py for the layout)")
@@ -101,15 +108,16 @@ def find_prior_files(root: Path, image_paths: Sequence[Path], image_sizes: Seque
         if bad:
             raise ValueError(f"{folder}: {len(bad)} prior file(s) do not match their image: {_names(bad, 5)}")
         found[kind] = {s: files[s] for s in stems}
-    return PriorFiles(root=root, depth=found["depth"], normal=found["normal"], undistorted=undistorted & set(stems))
+    return PriorFiles(root=root, depth=found["depth"], normal=found["normal"], undistorted=undistorted & set(stems),
+                      confidence=found.get("confidence"))
 
 
 def load_prior(path: Path, kind: str) -> np.ndarray:
-    """A prior as float32, [H,W,1] for depth and [H,W,3] for normals; invalid entries are 0."""
+    """A prior as float32, [H,W,1] for depth and confidence, [H,W,3] for normals; invalid entries are 0."""
     arr = np.asarray(np.load(path), dtype=np.float32)
-    if kind == "depth":
+    if PRIOR_CHANNELS[kind] is None:
         arr = arr[..., None]
     arr = np.where(np.isfinite(arr), arr, 0.0).astype(np.float32)
-    if kind == "depth":
+    if PRIOR_CHANNELS[kind] is None:
         arr[arr < 0] = 0.0
     return arr

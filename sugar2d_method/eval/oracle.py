@@ -1,5 +1,6 @@
 """The best a depth-fusion mesh can do on a synthetic scene: fuse its exact GT depth maps with
-the TSDF settings the method uses, clean up as the method does, and compare with the GT mesh."""
+the TSDF settings the method uses, clean up as the method does, and compare with the GT mesh (on a
+scene with a ground: in the object crop of `object_crop.py`, as the method's mesh is evaluated)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,8 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
-from sugar2d_method.eval.mesh_metrics import MeshMetrics, compare_meshes
+from sugar2d_method.eval.mesh_metrics import MeshMetrics
+from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region
 from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.mesh.cleanup import keep_largest_components
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
@@ -33,6 +35,14 @@ def frame_camera(meta: dict, frame: dict) -> tuple[np.ndarray, np.ndarray]:
     return K, np.asarray(frame["transform_matrix"], dtype=np.float64) @ FLIP_YZ
 
 
+def true_camera(meta: dict, frame: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The camera the GT maps were rendered with: the frame's own, or for SfM-posed scenes the true
+    pose `gt_transform_matrix` with the scene's true intrinsics."""
+    if "gt_transform_matrix" not in frame:
+        return frame_camera(meta, frame)
+    return frame_camera(meta, {"transform_matrix": frame["gt_transform_matrix"]})
+
+
 def gt_views(scene: Path, meta: dict) -> Iterator[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """(depth, rgb, K, w2c) per frame from the scene's GT depth maps, masked by the object masks."""
     synth = meta.get("sugar2d_synth")
@@ -44,17 +54,17 @@ def gt_views(scene: Path, meta: dict) -> Iterator[tuple[np.ndarray, np.ndarray, 
         if "mask_path" in frame:
             depth = depth * (np.asarray(Image.open(scene / frame["mask_path"])) >= 128)
         rgb = np.asarray(Image.open(scene / frame["file_path"]).convert("RGB"))
-        K, c2w = frame_camera(meta, frame)
+        K, c2w = true_camera(meta, frame)
         yield depth, rgb, K, np.linalg.inv(c2w)
 
 
 def oracle(scene: Path, tsdf: TSDFConfig | None = None, samples: int = 200000) -> tuple[MeshMetrics, TSDFSettings, o3d.geometry.TriangleMesh]:
     scene = Path(scene)
     meta = load_transforms(scene)
-    c2ws = np.stack([frame_camera(meta, f)[1] for f in meta["frames"]])
+    c2ws = np.stack([true_camera(meta, f)[1] for f in meta["frames"]])
     settings = resolve_settings(tsdf or TSDFConfig(), c2ws)
     mesh = keep_largest_components(fuse(gt_views(scene, meta), settings))
     gt = o3d.io.read_triangle_mesh(str(scene / meta["sugar2d_synth"]["gt_mesh"]))
-    metrics = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
-                             np.asarray(mesh.triangles), samples=samples)
+    metrics, _ = compare_in_region(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
+                                   np.asarray(mesh.triangles), ObjectRegion.from_meta(meta), samples=samples)
     return metrics, settings, mesh

@@ -1,13 +1,23 @@
-"""Write a scene's prior folders with Metric3D (`sugar2d-priors`, or `ns-train sugar2d` on demand).
+"""Write a scene's prior folders from a prior source (`sugar2d-priors`, or `ns-train sugar2d` on demand).
 
-Per image, as the model trains on it: Metric3D depth and normals
-(`metric3d.py`), then the depth's scale fitted against the SfM points in nerfstudio's frame
-(`scale_align.py`) and written in the scene's own depth units. An image whose view sees fewer than
-`scale_align.MIN_POINTS` SfM points gets the scene-wide scale (median of the fitted ones) and is
-flagged `fallback` in the manifest. `priors/manifest.json` records the model file hash, input size,
-execution provider, date, and per image the scale, points, inliers and residual. Images whose two
-prior files and manifest entry exist are skipped, so an interrupted run resumes. Each file is
-written to a temporary name and renamed. Normals are stored in the OpenCV camera frame.
+A source is Metric3D (`metric3d.Metric3D`) or the user's own maps (`import_priors.ImportedPriors`):
+`predict(stem, rgb, K)` gives a `Prediction` (raw depth, normals or None, confidence or None),
+`depth_kind` says how its depth is aligned, `identity()` what the priors depend on and
+`describe()` what else the manifest records. Per image, as the model trains on it:
+- the depth is aligned against the SfM points in nerfstudio's frame (`scale_align.py`: a scale for
+  metric/relative depth, a scale and shift in inverse depth for disparity), cut at the view's far
+  limit (`far_factor` × the 95th-percentile SfM depth in the view; beyond it, e.g. sky, no prior),
+  and written in the scene's own depth units. An image that sees fewer than
+  `scale_align.MIN_POINTS` SfM points gets, for metric depth, the scene-wide scale (median of the
+  fitted ones) and, for relative/disparity depth, no depth prior; it is flagged `fallback`;
+- normals (OpenCV camera frame, facing the camera) are the source's, else derived from the aligned
+  depth (2DGS's `depth_to_normal`; none where the depth is missing);
+- a normal confidence, when the source predicts one, goes to `confidence/<stem>.npy`.
+`priors/manifest.json` records the source (model file hashes, input size, execution provider, or
+the imported folders and kinds), date, and per image the fit (scale, shift), points, inliers,
+residual and far limit; it is rewritten after each image. Images whose prior files and manifest
+entry exist are skipped, so an interrupted run resumes; a different source redoes everything. Each
+file is written to a temporary name and renamed.
 
 Images are read by a `TrainingImageLoader`: the image file with its intrinsics, or, for a camera
 with lens distortion, the image undistorted by nerfstudio's own function with the rewritten
@@ -24,12 +34,14 @@ from pathlib import Path
 from typing import Callable, Dict, Optional, Sequence, Tuple
 
 import numpy as np
+import torch
 from PIL import Image
 
+from rasterizer_cuda import normal_from_depth
 from sugar2d_method.frames import FLIP_YZ
 
-from .metric3d import Metric3D, file_sha256
-from .scale_align import fit_depth_scale
+from .metric3d import Prediction, facing_unit_normals
+from .scale_align import FAR_FACTOR, ScaleFit, far_limit, fit_depth_scale, fit_disparity_affine
 
 MANIFEST = "manifest.json"
 
@@ -54,60 +66,112 @@ def _write_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def generate_priors(root: Path, model: Metric3D, image_paths: Sequence[Path], Ks: np.ndarray, c2ws: np.ndarray,
+def align(kind: str, raw: np.ndarray, K: np.ndarray, w2c: np.ndarray, points: np.ndarray) -> ScaleFit:
+    """The per-image fit of a raw depth (metric/relative) or disparity map against the SfM points."""
+    return (fit_disparity_affine if kind == "disparity" else fit_depth_scale)(raw, K, w2c, points)
+
+
+def aligned_depth(kind: str, raw: np.ndarray, scale: float, shift: float, far: float) -> np.ndarray:
+    """The raw map after its fit, in nerfstudio units; 0 where invalid or beyond `far`."""
+    if kind == "disparity":
+        inv = scale * raw + shift
+        depth = np.where((raw > 0) & (inv > 0), 1.0 / np.maximum(inv, 1e-30), 0.0)
+    else:
+        depth = np.where(raw > 0, raw * scale, 0.0)
+    return np.where(np.isfinite(depth) & (depth <= far), depth, 0.0).astype(np.float32)
+
+
+def normals_from_depth(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame normals of a depth map (none next to a pixel without depth)."""
+    d = torch.from_numpy(np.ascontiguousarray(depth))[..., None]
+    normal = normal_from_depth(d, torch.eye(4), torch.as_tensor(K, dtype=torch.float32)).numpy()
+    valid = depth > 0
+    inner = valid.copy()
+    inner[1:] &= valid[:-1]
+    inner[:-1] &= valid[1:]
+    inner[:, 1:] &= valid[:, :-1]
+    inner[:, :-1] &= valid[:, 1:]
+    return np.where(inner[..., None], normal, 0.0).astype(np.float32)
+
+
+def _prior_paths(root: Path, stem: str) -> Dict[str, Path]:
+    return {kind: root / kind / f"{stem}.npy" for kind in ("depth", "normal", "confidence")}
+
+
+def generate_priors(root: Path, source, image_paths: Sequence[Path], Ks: np.ndarray, c2ws: np.ndarray,
                     points: np.ndarray, dataparser_scale: float,
                     progress: Callable[[Sequence[int]], Sequence[int]] = lambda it: it,
-                    load: Optional[TrainingImageLoader] = None) -> dict:
-    """Write root/depth, root/normal and root/manifest.json for the images (cameras K [N,3,3] and
-    OpenGL c2w [N,3|4,4] in nerfstudio's frame, SfM points [M,3] in that frame); `load` gives the
-    image the network sees (default: the file with Ks); returns the manifest."""
+                    load: Optional[TrainingImageLoader] = None, far_factor: float = FAR_FACTOR) -> dict:
+    """Write root/{depth,normal[,confidence]} and root/manifest.json for the images (cameras K
+    [N,3,3] and OpenGL c2w [N,3|4,4] in nerfstudio's frame, SfM points [M,3] in that frame) from
+    `source` (see the module docstring); `load` gives the image the source sees (default: the file
+    with Ks); returns the manifest."""
     load = load or file_loader(image_paths, Ks)
     root = Path(root)
-    for kind in ("depth", "normal"):
+    for kind in ("depth", "normal", "confidence"):
         (root / kind).mkdir(parents=True, exist_ok=True)
     manifest_path = root / MANIFEST
     manifest = json.loads(manifest_path.read_text()) if manifest_path.is_file() else {}
-    sha = file_sha256(model.path)
-    if manifest.get("model_sha256") not in (None, sha):
-        manifest = {}  # another model: redo everything
-    manifest.update({"model": str(model.path), "model_sha256": sha, "input_size": list(model.input_size),
-                     "provider": model.provider, "normals": "predicted" if model.has_normals else "from depth",
+    identity = {**source.identity(), "depth_kind": source.depth_kind, "far_factor": far_factor}
+    if manifest.get("identity") != identity:
+        manifest = {}  # another source or settings: redo everything
+    manifest.update({"identity": identity, **identity, **source.describe(),
                      "date": datetime.datetime.now().isoformat(timespec="seconds")})
     images: Dict[str, dict] = manifest.setdefault("images", {})
-    pending = []
-    for i, path in enumerate(image_paths):
-        stem = Path(path).stem
-        if stem in images and (root / "depth" / f"{stem}.npy").is_file() and (root / "normal" / f"{stem}.npy").is_file():
-            continue
-        pending.append(i)
-    raw: Dict[int, np.ndarray] = {}
+    pending = [i for i, p in enumerate(image_paths)
+               if not (Path(p).stem in images and _prior_paths(root, Path(p).stem)["depth"].is_file()
+                       and _prior_paths(root, Path(p).stem)["normal"].is_file())]
+    kind = source.depth_kind
+    deferred: Dict[int, Tuple[Prediction, np.ndarray, float]] = {}  # metric fallbacks wait for the scene scale
+
+    def write(i: int, pred: Prediction, K: np.ndarray, depth: Optional[np.ndarray]) -> None:
+        stem = Path(image_paths[i]).stem
+        paths = _prior_paths(root, stem)
+        normal = pred.normal
+        if normal is None:
+            source_depth = depth if depth is not None else (pred.depth if kind == "relative" else None)
+            normal = normals_from_depth(source_depth, K) if source_depth is not None else np.zeros((*pred.depth.shape, 3))
+        _save_npy(paths["normal"], facing_unit_normals(normal, K))
+        if pred.confidence is not None:
+            _save_npy(paths["confidence"], pred.confidence.astype(np.float32))
+        else:
+            paths["confidence"].unlink(missing_ok=True)
+        out = depth if depth is not None else np.zeros(pred.depth.shape, np.float32)
+        _save_npy(paths["depth"], (out / dataparser_scale).astype(np.float32))  # nerfstudio units -> the scene's
+
     for i in progress(pending):
         stem = Path(image_paths[i]).stem
         rgb, K, frame = load(i)
-        pred = model.predict(rgb, K)
+        pred = source.predict(stem, rgb, K)
         c2w = np.eye(4)
         c2w[: c2ws.shape[1]] = c2ws[i][: c2ws.shape[1]]
         w2c = np.linalg.inv(c2w @ FLIP_YZ)
+        far = far_limit(pred.depth.shape, K, w2c, points, far_factor)
+        entry = {"frame": frame, "far": far if np.isfinite(far) else None}
         try:
-            fit = fit_depth_scale(pred.depth, K, w2c, points)
-            images[stem] = {"scale": fit.scale, "points": fit.points, "inliers": fit.inliers,
-                            "residual": fit.residual, "fallback": False, "frame": frame}
+            fit = align(kind, pred.depth, K, w2c, points)
+            entry.update({"scale": fit.scale, "shift": fit.shift, "points": fit.points, "inliers": fit.inliers,
+                          "residual": fit.residual, "fallback": False})
+            depth = aligned_depth(kind, pred.depth, fit.scale, fit.shift, far)
         except ValueError as exc:
-            images[stem] = {"scale": None, "points": 0, "inliers": 0, "residual": None, "fallback": True,
-                            "reason": str(exc), "frame": frame}
-        raw[i] = pred.depth
-        _save_npy(root / "normal" / f"{stem}.npy", pred.normal)
+            entry.update({"scale": None, "shift": None, "points": 0, "inliers": 0, "residual": None,
+                          "fallback": True, "reason": str(exc)})
+            depth = None
+            if kind == "metric":
+                images[stem] = entry
+                deferred[i] = (pred, K, far)
+                continue
+        write(i, pred, K, depth)
+        images[stem] = entry
+        _write_json(manifest_path, manifest)
     fitted = [v["scale"] for v in images.values() if not v["fallback"]]
-    if raw and not fitted:
+    if deferred and not fitted:
         raise ValueError(f"{root}: no image sees enough SfM points to fit the prior depth scale")
     scene_scale = float(np.median(fitted)) if fitted else None
     manifest["scene_scale"] = scene_scale
-    for i, depth in raw.items():
-        stem = Path(image_paths[i]).stem
-        entry = images[stem]
-        if entry["fallback"]:
-            entry["scale"] = scene_scale
-        # scale-corrected depth in nerfstudio units -> the scene's own units
-        _save_npy(root / "depth" / f"{stem}.npy", (depth * entry["scale"] / dataparser_scale).astype(np.float32))
+    for i, (pred, K, far) in deferred.items():
+        entry = images[Path(image_paths[i]).stem]
+        entry["scale"] = scene_scale
+        write(i, pred, K, aligned_depth(kind, pred.depth, scene_scale, 0.0, far))
     _write_json(manifest_path, manifest)
     return manifest

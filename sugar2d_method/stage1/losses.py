@@ -49,9 +49,10 @@ def depth_normal_loss(rendered_normal: Tensor, depth_normal: Tensor) -> Tensor:
 
 
 def normal_prior_loss(rendered_normal: Tensor, prior_normal: Tensor, valid: Tensor) -> Tensor:
-    """Ln = 1 - N · Ñ averaged over `valid` [H,W] pixels (prior present, inside the mask); 0 if none."""
+    """Ln = 1 - N · Ñ averaged over the pixels with weight `valid` [H,W] (1 where a prior is present,
+    inside the mask; or a per-pixel confidence there); 0 if none."""
     err = (1 - (rendered_normal * prior_normal).sum(-1)) * valid
-    return err.sum() / valid.sum().clamp_min(1)
+    return err.sum() / valid.sum().clamp_min(1e-8)
 
 
 def distortion_loss(distortion: Tensor) -> Tensor:

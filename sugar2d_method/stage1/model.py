@@ -50,6 +50,7 @@ class Sugar2DModelConfig(ModelConfig):
     lambda_dssim: float = 0.2  # Lp = (1 - λ) L1 + λ D-SSIM (2DGS/3DGS)
     lambda_depth_normal: float = 0.05  # λc, depth-normal consistency Lc (2DGS), from 7k of 30k
     lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
+    normal_prior_confidence: bool = False  # weight Ln per pixel by the prior's normal confidence κ (not in the paper)
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
     depth_ratio: float = 1.0  # 2DGS surface depth = (1-r) expected + r median (DTU/TnT use 1)
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
@@ -157,6 +158,9 @@ class Sugar2DModel(Model):
         if needs_priors and "prior_views" not in metadata:
             raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior need prior maps, "
                              "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
+        if self.config.normal_prior_confidence and metadata.get("has_prior_confidence") is False:
+            raise ValueError("pipeline.model.normal_prior_confidence: the scene's priors have no normal confidence "
+                             "(priors/confidence/; Metric3D files with a normal_confidence output write it)")
         xyz, rgb = self._sfm()
         provider = metadata.get("prior_views")
         views = provider() if (uses_views and provider is not None) else []
@@ -322,6 +326,8 @@ class Sugar2DModel(Model):
         if self.config.lambda_normal_prior > 0:
             prior = batch["prior_normal"].to(self.device)
             valid = (prior.norm(dim=-1) > 0.5).float()
+            if self.config.normal_prior_confidence:
+                valid = valid * batch["prior_confidence"][..., 0].to(self.device)  # a κ-weighted mean of 1 - N·Ñ
             if mask is not None:
                 valid = valid * mask[..., 0]
             losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)

@@ -5,6 +5,12 @@
 noise; the normals get the same blur and per-component noise, then unit length. The depth is then
 scale-corrected against the scene's sparse points exactly as real priors are (`priors.scale_align`),
 so what remains is the alignment error a real pipeline has. `gt`: the exact maps (for tests).
+`realistic`: errors as monocular networks make them on photos (`Realism`): a per-image scale, a
+smooth low-frequency distortion of the depth (a few %) and of the normals, edges blurred across depth
+discontinuities (the foreground bleeds into the background, "flying pixels"), noise, and confident
+garbage on the sky (a finite far depth and camera-facing normals, as networks give there). These
+unaligned maps are kept in `priors_raw/` and aligned by the same import path a user's own maps take
+(`priors.import_priors` + `priors.generate`: SfM scale fit, far limit), into `priors/`.
 Written in the prior layout of `sugar2d_method/data/priors.py` (camera-frame normals).
 """
 
@@ -17,6 +23,7 @@ import numpy as np
 import open3d as o3d
 from scipy.ndimage import gaussian_filter
 
+from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.priors.scale_align import fit_depth_scale
 
 
@@ -28,6 +35,45 @@ class Degradation:
     blur_px: float = 1.5  # Gaussian blur σ in pixels (monocular networks are smooth)
     depth_noise: float = 0.02  # multiplicative depth noise (std, relative)
     normal_noise: float = 0.1  # per-component normal noise before re-normalising (≈ 5-6°)
+
+
+@dataclass(frozen=True)
+class Realism:
+    """Errors of `realistic` priors (see the module docstring)."""
+
+    scale_range: float = 3.0  # per-image scale log-uniform in [1/r, r] (the network's unknown scale)
+    distortion: float = 0.04  # std of the smooth multiplicative depth distortion (relative)
+    normal_distortion: float = 0.08  # std of the smooth normal perturbation (per component, ≈ 5°)
+    smooth_fraction: float = 0.2  # the distortions' length scale, × the image's smaller side
+    edge_blur_px: float = 2.0  # blur across depth edges (σ, px)
+    depth_noise: float = 0.01  # multiplicative pixel noise
+    normal_noise: float = 0.05  # per-component pixel noise
+    sky_depth: float = 8.0  # the sky's depth, × the view's median scene depth (finite and confident)
+
+
+def _smooth_field(shape: tuple, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Zero-mean, unit-std Gaussian noise low-passed at `sigma` pixels."""
+    f = gaussian_filter(rng.standard_normal(shape), sigma, mode="reflect")
+    return (f - f.mean()) / max(f.std(), 1e-12)
+
+
+def realistic_view(depth: np.ndarray, normal_cam: np.ndarray, rng: np.random.Generator,
+                   cfg: Realism) -> tuple[np.ndarray, np.ndarray]:
+    """One view's network-like, unaligned depth [H,W] and camera-frame normals [H,W,3] (sky filled)."""
+    h, w = depth.shape
+    valid = depth > 0
+    sigma = cfg.smooth_fraction * min(h, w)
+    d = np.where(valid, depth, cfg.sky_depth * np.median(depth[valid]) if valid.any() else 1.0).astype(np.float64)
+    d *= np.exp(cfg.distortion * _smooth_field((h, w), sigma, rng))
+    d = gaussian_filter(d, cfg.edge_blur_px) if cfg.edge_blur_px > 0 else d
+    d *= (1 + cfg.depth_noise * rng.standard_normal(d.shape))
+    d *= float(np.exp(rng.uniform(-np.log(cfg.scale_range), np.log(cfg.scale_range))))
+    n = np.where(valid[..., None], normal_cam, np.array([0.0, 0.0, -1.0]))
+    n = n + cfg.normal_distortion * np.stack([_smooth_field((h, w), sigma, rng) for _ in range(3)], -1)
+    n = gaussian_filter(n, (cfg.edge_blur_px, cfg.edge_blur_px, 0)) if cfg.edge_blur_px > 0 else n
+    n = n + cfg.normal_noise * rng.standard_normal(n.shape)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    return d.astype(np.float32), n.astype(np.float32)
 
 
 def _masked_blur(x: np.ndarray, valid: np.ndarray, sigma: float) -> np.ndarray:
@@ -56,11 +102,33 @@ def degrade_view(depth: np.ndarray, normal_cam: np.ndarray, K: np.ndarray, w2c: 
     return d.astype(np.float32), n.astype(np.float32)
 
 
+def write_realistic_priors(scene: Path, views: list, c2ws: np.ndarray, K: np.ndarray, points: np.ndarray,
+                           rng: np.random.Generator, cfg: Realism = Realism()) -> None:
+    """priors_raw/{depth,normal} (network-like), then priors/ through the import path of sugar2d-priors."""
+    from sugar2d_method.priors.generate import generate_priors
+    from sugar2d_method.priors.import_priors import ImportedPriors, ImportSettings
+
+    raw = scene / "priors_raw"
+    stems = [f"frame_{i:05d}" for i in range(len(views))]
+    for kind in ("depth", "normal"):
+        (raw / kind).mkdir(parents=True)
+    for stem, view, c2w in zip(stems, views, c2ws):
+        depth, normal = realistic_view(view.depth, view.normal @ c2w[:3, :3], rng, cfg)
+        np.save(raw / "depth" / f"{stem}.npy", depth)
+        np.save(raw / "normal" / f"{stem}.npy", normal)
+    source = ImportedPriors(ImportSettings(raw / "depth", raw / "normal", depth_kind="relative"), stems)
+    generate_priors(scene / "priors", source, [scene / "images" / f"{s}.png" for s in stems], np.repeat(K[None], len(stems), 0),
+                    c2ws @ FLIP_YZ, points, 1.0)
+
+
 def write_synth_priors(scene: Path, views: list, c2ws: np.ndarray, K: np.ndarray, mode: str, seed: int,
                        cfg: Degradation = Degradation()) -> None:
     """Write priors/depth and priors/normal for rendered `views` (depth, world normal) of `scene`."""
     points = np.asarray(o3d.io.read_point_cloud(str(scene / "sparse_pc.ply")).points)
     rng = np.random.default_rng(seed + 7919)
+    if mode == "realistic":
+        write_realistic_priors(scene, views, c2ws, K, points, rng)
+        return
     for kind in ("depth", "normal"):
         (scene / "priors" / kind).mkdir(parents=True)
     for i, (view, c2w) in enumerate(zip(views, c2ws)):

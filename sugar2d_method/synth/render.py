@@ -18,6 +18,20 @@ from .meshes import GTMesh
 LIGHT = np.array([0.3, 1.0, 0.5]) / np.linalg.norm([0.3, 1.0, 0.5])
 AMBIENT = 0.35
 OBJECT_ID, PLANE_ID = 0, 1
+PLANE_HALF = 4.0  # the ground is a square of side 2 × this (object radius 1), at the object's lowest point
+
+
+def ground_plane(mesh: GTMesh) -> tuple[np.ndarray, np.ndarray, float]:
+    """The ground quad under the object: vertices [4,3], faces [2,3] (facing up, +y) and its height y."""
+    y = float(mesh.vertices[:, 1].min()) - 1e-3
+    s = PLANE_HALF
+    pv = np.array([[-s, y, -s], [s, y, -s], [s, y, s], [-s, y, s]], dtype=np.float64)
+    return pv, np.array([[0, 2, 1], [0, 3, 2]], dtype=np.int64), y
+
+
+def ground_uv(xz: np.ndarray, tiles: float) -> np.ndarray:
+    """Texture coordinates of ground points (x, z) [...,2]: the photo covers the square `tiles`² times."""
+    return (xz + PLANE_HALF) / (2 * PLANE_HALF) * tiles
 
 
 @dataclass
@@ -46,17 +60,16 @@ def bilinear(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
 class SceneRenderer:
     """Ray caster for one GT mesh with a photo texture and an optional textured plane below it."""
 
-    def __init__(self, mesh: GTMesh, texture: np.ndarray, plane_texture: Optional[np.ndarray]) -> None:
+    def __init__(self, mesh: GTMesh, texture: np.ndarray, plane_texture: Optional[np.ndarray], plane_tiles: float = 1.0) -> None:
         self.mesh = mesh
         self.texture = texture
         self.plane_texture = plane_texture
+        self.plane_tiles = plane_tiles
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
         if plane_texture is not None:
-            y = float(mesh.vertices[:, 1].min()) - 1e-3
-            s = self.plane_half = 4.0
-            pv = np.array([[-s, y, -s], [s, y, -s], [s, y, s], [-s, y, s]], dtype=np.float32)
-            self.scene.add_triangles(o3d.core.Tensor(pv), o3d.core.Tensor(np.array([[0, 2, 1], [0, 3, 2]], dtype=np.uint32)))
+            pv, pf, _ = ground_plane(mesh)
+            self.scene.add_triangles(o3d.core.Tensor(pv.astype(np.float32)), o3d.core.Tensor(pf.astype(np.uint32)))
 
     def _cast(self, c2w: np.ndarray, K: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> dict:
         """Cast rays through pixel positions (xs, ys) [H,W]; directions have camera z = 1, so the
@@ -84,9 +97,8 @@ class SceneRenderer:
             pl = found & (hit["geom"] == PLANE_ID)
             if pl.any():
                 world = hit["origin"] + points[pl]
-                # the photo covers the plane once: a repeating texture would give SfM false matches
-                uv = (world[:, [0, 2]] + self.plane_half) / (2 * self.plane_half)
-                out[pl] = bilinear(self.plane_texture, uv) * shade[pl, None]
+                # by default the photo covers the plane once: a repeating texture gives SfM false matches
+                out[pl] = bilinear(self.plane_texture, ground_uv(world[:, [0, 2]], self.plane_tiles)) * shade[pl, None]
         return out
 
     def _object_albedo(self, hit: dict, sel: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -2,14 +2,24 @@
 
 Layout of OUT:
   transforms.json          OpenCV pinhole intrinsics, camera-to-world in nerfstudio's (OpenGL) axes
-  images/frame_XXXXX.png   rendered photos
+  images/frame_XXXXX.png   rendered photos: exact ray casting (Lambertian, view-independent), or
+                           `--renderer pathtrace` (synth/pathtrace.py: Mitsuba 3, rough-specular
+                           object on a textured ground under sky and sun, render + sensor noise)
   masks/frame_XXXXX.png    object masks (255 = object), referenced by each frame's mask_path
+                           (`--masks referenced`; `written`, the default of pathtraced scenes, keeps
+                           them for evaluation only: the method sees no mask, as with photos)
   sparse_pc.ply            SfM-like sparse points with colours (ply_file_path)
   gt_mesh.ply              the ground-truth object surface seen by at least one camera (as DTU's
                            observation mask restricts its GT), in the same world frame
-  gt/depth/frame_XXXXX.npy exact z-depth [H,W] float32 (0 = no surface)
+  gt/depth/frame_XXXXX.npy exact z-depth [H,W] float32 of the object and the ground (0 = sky)
   gt/normal/frame_XXXXX.npy exact world normals [H,W,3] float32, facing the camera
-  priors/{depth,normal}/     only with --priors gt|degraded: prior maps made from the GT (synth/priors.py)
+  priors/{depth,normal}/     only with --priors gt|degraded|realistic: prior maps made from the GT
+                           (synth/priors.py; `realistic` also keeps the unaligned network-like maps
+                           in priors_raw/ and aligns them with the import path of sugar2d-priors)
+With `--poses sfm` (needs `--sfm pycolmap`) the frames carry pycolmap's cameras, mapped into the GT
+frame by the similarity of their centres, and only the registered views; each frame keeps its true
+pose as `gt_transform_matrix` for evaluation. `sugar2d_synth.ground` (height, half size) and
+`object_bbox` give the evaluation its object crop and ground-flatness region.
 The ground-truth maps are for testing the prior pipeline; nothing uses them as priors by default.
 """
 
@@ -19,7 +29,7 @@ import json
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Literal
 
@@ -33,8 +43,9 @@ from sugar2d_method.frames import FLIP_YZ
 
 from .cameras import hemisphere_cameras
 from .meshes import load_gt_mesh
+from .pathtrace import PathTracedRenderer, PathTraceSettings
 from .priors import write_synth_priors
-from .render import SceneRenderer
+from .render import PLANE_HALF, SceneRenderer, ground_plane
 
 TEXTURES = ("astronaut", "coffee", "chelsea", "rocket")
 PLANE_TEXTURE = "gravel"
@@ -50,7 +61,12 @@ class SynthConfig:
     height: int = 240
     texture: str = "astronaut"  # scikit-image photo used as the object texture
     seed: int = 0
-    background: Literal["none", "plane"] = "none"  # "plane": a gravel-textured ground plane (helps SfM)
+    renderer: Literal["raycast", "pathtrace"] = "raycast"  # exact Lambertian ray casting, or Mitsuba 3 path tracing
+    background: Literal["auto", "none", "plane"] = "auto"  # "plane": a gravel-textured ground (auto: with pathtrace)
+    ground_tiles: float = 1.0  # the ground photo repeats this many times per side (> 1: a repeating texture)
+    masks: Literal["auto", "referenced", "written"] = "auto"  # mask_path in transforms.json (auto: not with pathtrace)
+    spp: int = 32  # pathtrace: samples per pixel (render noise)
+    sensor_noise: float = 0.01  # pathtrace: shot-noise std at white (read noise half of it)
     camera_distance: float = 3.0  # in object radii (the object is scaled to radius 1)
     azimuth_deg: float = 75.0  # cameras within ±this azimuth of the front
     elevation_min_deg: float = 5.0  # camera elevations above the ground (DTU-like frontal sector)
@@ -59,8 +75,9 @@ class SynthConfig:
     sparse_points_per_view: int = 150  # SfM-like points sampled per view on the visible surface
     sparse_noise: float = 0.003  # Gaussian noise of the sparse points (object radii)
     sparse_outlier_fraction: float = 0.02  # uniform outliers in the scene box
-    priors: Literal["none", "gt", "degraded"] = "none"  # write priors/ from the GT maps (synth/priors.py)
+    priors: Literal["none", "gt", "degraded", "realistic"] = "none"  # write priors/ from the GT maps (synth/priors.py)
     sfm: Literal["synthetic", "pycolmap"] = "synthetic"  # sparse_pc.ply: noisy GT samples, or real pycolmap SfM
+    poses: Literal["exact", "sfm"] = "exact"  # cameras of transforms.json: the true ones, or pycolmap's (--sfm pycolmap)
 
 
 def photo(name: str) -> np.ndarray:
@@ -101,28 +118,55 @@ def _sparse_points(views: list, c2ws: np.ndarray, K: np.ndarray, cfg: SynthConfi
     return np.concatenate([pts, outliers]), np.concatenate([cols, rng.integers(0, 256, size=(n_out, 3), dtype=np.uint8)])
 
 
-def _pycolmap_points(image_dir: Path, c2ws: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+def _pycolmap_points(image_dir: Path, c2ws: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict, dict]:
     """Real SfM on the rendered images (pycolmap, CPU), mapped into the GT frame by the similarity
-    that best aligns the reconstructed camera centres with the true ones."""
+    that best aligns the reconstructed camera centres with the true ones. Also returns, per
+    registered image name, its camera in the GT frame: OpenCV c2w [4,4] and SIMPLE_RADIAL (f, cx, cy, k)."""
     names = sorted(p.name for p in image_dir.iterdir())
     with tempfile.TemporaryDirectory(prefix="sugar2d-sfm-") as work:
         result = run_sfm(image_dir, names, Path(work), log=lambda _: None)
         rec = result.reconstruction
         if len(result.registered) < 3:
             raise ValueError(f"--sfm pycolmap: only {len(result.registered)} views registered; try --background plane")
-        est, true = [], []
-        for image_id in rec.reg_image_ids():
-            image = rec.images[image_id]
-            est.append(image.projection_center())
-            true.append(c2ws[names.index(image.name), :3, 3])
-        s, R, t = umeyama(np.array(est), np.array(true))
-        residual = np.linalg.norm(apply_sim3(s, R, t, np.array(est)) - np.array(true), axis=1)
+        images = [rec.images[i] for i in rec.reg_image_ids()]
+        est = np.array([im.projection_center() for im in images])
+        true = np.array([c2ws[names.index(im.name), :3, 3] for im in images])
+        s, R, t = umeyama(est, true)
+        residual = np.linalg.norm(apply_sim3(s, R, t, est) - true, axis=1)
+        cameras = {}
+        for im in images:
+            w2c = np.eye(4)
+            w2c[:3] = im.cam_from_world().matrix()
+            c2w = np.linalg.inv(w2c)
+            c2w[:3, :3] = R @ c2w[:3, :3]
+            c2w[:3, 3] = apply_sim3(s, R, t, c2w[None, :3, 3])[0]
+            cameras[im.name] = (c2w, np.asarray(rec.cameras[im.camera_id].params, dtype=np.float64))
         xyz, rgb = sparse_points(rec)
         info = {"registered": len(result.registered), "views": len(names), "points": int(len(xyz)),
                 "mean_reprojection_error_px": float(rec.compute_mean_reprojection_error()),
                 "camera_center_error_mean": float(residual.mean()), "camera_center_error_max": float(residual.max()),
                 "seconds": {k: round(v, 2) for k, v in result.seconds.items()}}
-    return apply_sim3(s, R, t, xyz), rgb, info
+    return apply_sim3(s, R, t, xyz), rgb, info, cameras
+
+
+def _sfm_frames(frames: list, cameras: dict) -> list:
+    """The registered frames with pycolmap's cameras (GT frame) and their true poses kept aside."""
+    out = []
+    for frame in frames:
+        name = Path(frame["file_path"]).name
+        if name not in cameras:
+            continue
+        c2w, (f, cx, cy, k) = cameras[name]
+        out.append({**frame, "transform_matrix": (c2w @ FLIP_YZ).tolist(), "gt_transform_matrix": frame["transform_matrix"],
+                    "fl_x": f, "fl_y": f, "cx": cx, "cy": cy, "k1": k})
+    return out
+
+
+def _resolve(cfg: SynthConfig) -> SynthConfig:
+    """The config with its "auto" choices made (what the scene's metadata records)."""
+    traced = cfg.renderer == "pathtrace"
+    return replace(cfg, background=("plane" if traced else "none") if cfg.background == "auto" else cfg.background,
+                   masks=("written" if traced else "referenced") if cfg.masks == "auto" else cfg.masks)
 
 
 def write_scene(out: Path, cfg: SynthConfig) -> dict:
@@ -135,9 +179,22 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
         raise ValueError(f"--views: expected at least 3 views, got {cfg.views}")
     if cfg.width < 8 or cfg.height < 8:
         raise ValueError(f"--width/--height: expected at least 8 px, got {cfg.width}x{cfg.height}")
+    if cfg.poses == "sfm" and cfg.sfm != "pycolmap":
+        raise ValueError("--poses sfm: the cameras come from SfM, so it needs --sfm pycolmap")
+    if cfg.spp < 1 or cfg.sensor_noise < 0 or cfg.ground_tiles <= 0:
+        raise ValueError(f"--spp {cfg.spp} / --sensor-noise {cfg.sensor_noise} / --ground-tiles {cfg.ground_tiles}: "
+                         "expected spp >= 1, noise >= 0, tiles > 0")
+    cfg = _resolve(cfg)
     mesh = load_gt_mesh(cfg.mesh)
     texture = photo(cfg.texture)
-    renderer = SceneRenderer(mesh, texture, photo(PLANE_TEXTURE) if cfg.background == "plane" else None)
+    ground = photo(PLANE_TEXTURE) if cfg.background == "plane" else None
+    if cfg.renderer == "pathtrace":
+        settings = PathTraceSettings(spp=cfg.spp, sensor_noise=cfg.sensor_noise, ground_tiles=cfg.ground_tiles)
+        traced = PathTracedRenderer(mesh, texture, ground, settings, cfg.seed)
+        render = traced.render
+    else:
+        renderer = SceneRenderer(mesh, texture, ground, cfg.ground_tiles)
+        render = lambda i, c2w, K, w, h: renderer.render(c2w, K, w, h)  # noqa: E731
     rng = np.random.default_rng(cfg.seed)
     c2ws = hemisphere_cameras(cfg.views, cfg.camera_distance, cfg.azimuth_deg, (cfg.elevation_min_deg, cfg.elevation_max_deg), rng)
     K = intrinsics(cfg)
@@ -149,18 +206,22 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
             (tmp / sub).mkdir(parents=True)
         views, frames = [], []
         for i, c2w in enumerate(c2ws):
-            view = renderer.render(c2w, K, cfg.width, cfg.height)
+            view = render(i, c2w, K, cfg.width, cfg.height)
             views.append(view)
             name = f"frame_{i:05d}"
             Image.fromarray(view.rgb).save(tmp / "images" / f"{name}.png")
             Image.fromarray(view.mask.astype(np.uint8) * 255).save(tmp / "masks" / f"{name}.png")
             np.save(tmp / "gt" / "depth" / f"{name}.npy", view.depth)
             np.save(tmp / "gt" / "normal" / f"{name}.npy", view.normal)
-            frames.append({"file_path": f"images/{name}.png", "mask_path": f"masks/{name}.png",
-                           "transform_matrix": (c2w @ FLIP_YZ).tolist()})
+            frame = {"file_path": f"images/{name}.png", "transform_matrix": (c2w @ FLIP_YZ).tolist()}
+            if cfg.masks == "referenced":
+                frame["mask_path"] = f"masks/{name}.png"
+            frames.append(frame)
         sfm_info = None
         if cfg.sfm == "pycolmap":
-            xyz, rgb, sfm_info = _pycolmap_points(tmp / "images", c2ws)
+            xyz, rgb, sfm_info, sfm_cameras = _pycolmap_points(tmp / "images", c2ws)
+            if cfg.poses == "sfm":
+                frames = _sfm_frames(frames, sfm_cameras)
         else:
             xyz, rgb = _sparse_points(views, c2ws, K, cfg, rng)
         write_points_ply(tmp / "sparse_pc.ply", xyz, rgb)
@@ -171,12 +232,15 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
         gt.remove_unreferenced_vertices()
         if not o3d.io.write_triangle_mesh(str(tmp / "gt_mesh.ply"), gt):
             raise OSError(f"cannot write {tmp / 'gt_mesh.ply'}")
+        extra = {"object_bbox": [mesh.vertices.min(0).tolist(), mesh.vertices.max(0).tolist()]}
+        if ground is not None:
+            extra["ground"] = {"y": ground_plane(mesh)[2], "half_size": PLANE_HALF, "up": [0.0, 1.0, 0.0]}
         meta = {
             "camera_model": "OPENCV", "fl_x": K[0, 0], "fl_y": K[1, 1], "cx": K[0, 2], "cy": K[1, 2],
             "w": cfg.width, "h": cfg.height, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0,
             "ply_file_path": "sparse_pc.ply", "frames": frames,
             "sugar2d_synth": {**{f.name: getattr(cfg, f.name) for f in fields(SynthConfig)}, "gt_mesh": "gt_mesh.ply", "gt_depth_dir": "gt/depth", "gt_normal_dir": "gt/normal",
-                              "mesh_source": Path(mesh.source).name, **({"sfm_result": sfm_info} if sfm_info else {})},
+                              "mesh_source": Path(mesh.source).name, **extra, **({"sfm_result": sfm_info} if sfm_info else {})},
         }
         (tmp / "transforms.json").write_text(json.dumps(meta, indent=2))
         if out.exists():
