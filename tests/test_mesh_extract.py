@@ -155,3 +155,26 @@ def test_masks_follow_the_render_resolution():
     cameras.rescale_output_resolution(2.0)
     big = pipeline_mask_getter(pipeline, cameras)(0)
     assert big.shape == (6, 8) and big[2:, 4:].all() and not big[:2].any() and not big[:, :4].any()
+
+
+def test_object_selection_on_an_unmasked_scene_with_a_ground(tmp_path):
+    from sugar2d_method.eval.object_crop import ObjectRegion
+    from sugar2d_method.mesh.extract import opencv_c2ws
+    from sugar2d_method.mesh.object_select import CaptureGeometry, ObjectSelectConfig
+
+    scene = tmp_path / "plane"
+    write_scene(scene, SynthConfig(views=16, width=128, height=96, background="plane", masks="written"))
+    meta = load_transforms(scene)
+    cameras, model = scene_cameras(meta), GTModel(scene, meta)
+    region = ObjectRegion.from_meta(meta)
+    geometry = CaptureGeometry.from_cameras(opencv_c2ws(cameras))
+    full_cfg = MeshExtractionConfig()
+    full = fuse_and_clean(rendered_views(model, cameras, full_cfg), tsdf_settings(cameras, full_cfg), full_cfg, geometry)
+    cfg = MeshExtractionConfig(select=ObjectSelectConfig(radius=1.0, remove_ground=True, target_faces=20000))
+    obj = fuse_and_clean(rendered_views(model, cameras, cfg), tsdf_settings(cameras, cfg), cfg, geometry)
+    v = np.asarray(obj.vertices)
+    assert len(full.triangles) > 3 * len(obj.triangles) and len(obj.triangles) <= 20000
+    assert v[:, 1].min() > region.ground_y and np.all(v <= region.box_max + 0.05)  # the object, without its ground
+    gt = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply"))
+    m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), v, np.asarray(obj.triangles), samples=50000)
+    assert m.precision_1 > 0.99 and m.fscore_1 > 0.85

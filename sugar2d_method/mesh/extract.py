@@ -1,5 +1,6 @@
 """Mesh extraction from a trained splat model (paper §2.2): render depth and colour from the
-training cameras, mask, fuse into a TSDF (`tsdf.py`), marching cubes, clean-up (`cleanup.py`).
+training cameras, mask, fuse into a TSDF (`tsdf.py`), marching cubes, clean-up (`cleanup.py`), and
+optionally keep only the object (`object_select.py`: crop radius/box, ground removal, face budget).
 
 Views are rendered and integrated one at a time (a generator feeds the fusion), so memory does not
 grow with the number of views (2DGS keeps every rendered map in RAM). Depth is zeroed where the
@@ -19,9 +20,10 @@ import open3d as o3d
 import torch
 from nerfstudio.cameras.cameras import Cameras
 
-from sugar2d_method.frames import FLIP_YZ
+from sugar2d_method.frames import FLIP_YZ, to_original_frame
 
 from .cleanup import keep_largest_components
+from .object_select import CaptureGeometry, ObjectSelectConfig, select_object
 from .tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
 
 View = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # depth [H,W], rgb uint8 [H,W,3], K, w2c (OpenCV)
@@ -39,6 +41,7 @@ class MeshExtractionConfig:
     # (possibly down-scaled, camera-res-scale-factor) training size; 2DGS renders its training resolution
     components: int = 1  # keep this many largest connected components (2DGS DTU: num_cluster 1)
     min_triangles: int = 50  # and never components smaller than this (2DGS post_process_mesh)
+    select: ObjectSelectConfig = field(default_factory=ObjectSelectConfig)  # object-only crop / ground removal / face budget
 
 
 def camera_matrices(cameras: Cameras, idx: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,18 +75,29 @@ def rendered_views(model, cameras: Cameras, cfg: MeshExtractionConfig,
         yield depth, rgb, K, w2c
 
 
-def tsdf_settings(cameras: Cameras, cfg: MeshExtractionConfig) -> TSDFSettings:
+def opencv_c2ws(cameras: Cameras) -> np.ndarray:
+    """OpenCV camera-to-world matrices [N,4,4] of nerfstudio cameras."""
     c2ws = np.tile(np.eye(4), (len(cameras), 1, 1))
     c2ws[:, :3] = cameras.camera_to_worlds.detach().cpu().numpy()
-    return resolve_settings(cfg.tsdf, c2ws @ FLIP_YZ)
+    return c2ws @ FLIP_YZ
 
 
-def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtractionConfig) -> o3d.geometry.TriangleMesh:
-    """TSDF-fuse streamed views, then keep the largest component(s)."""
+def tsdf_settings(cameras: Cameras, cfg: MeshExtractionConfig) -> TSDFSettings:
+    return resolve_settings(cfg.tsdf, opencv_c2ws(cameras))
+
+
+def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtractionConfig,
+                   geometry: Optional[CaptureGeometry] = None,
+                   to_data_frame: Callable[[np.ndarray], np.ndarray] = lambda v: v) -> o3d.geometry.TriangleMesh:
+    """TSDF-fuse streamed views, keep the largest component(s), then the object selection of
+    `cfg.select` (`geometry`: the cameras' focus and up, needed by its radius and ground removal;
+    `to_data_frame`: vertices to the data's frame, for its box)."""
     mesh = keep_largest_components(fuse(views, settings), cfg.components, cfg.min_triangles)
     if len(mesh.triangles) == 0:
         raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
-    return mesh
+    if geometry is None and (cfg.select.radius > 0 or cfg.select.remove_ground):
+        raise ValueError("mesh selection: radius / remove_ground need the cameras' geometry")
+    return select_object(mesh, cfg.select, geometry, to_data_frame, cfg.components, cfg.min_triangles)
 
 
 def pipeline_mask_getter(pipeline, cameras: Cameras) -> Callable[[int], Optional[np.ndarray]]:
@@ -115,8 +129,12 @@ def mesh_from_pipeline(pipeline, cfg: MeshExtractionConfig,
     settings = tsdf_settings(cameras, cfg)
     was_training = pipeline.model.training
     pipeline.model.eval()
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
     try:
-        mesh = fuse_and_clean(rendered_views(pipeline.model, cameras, cfg, mask_of, progress), settings, cfg)
+        mesh = fuse_and_clean(rendered_views(pipeline.model, cameras, cfg, mask_of, progress), settings, cfg,
+                              CaptureGeometry.from_cameras(opencv_c2ws(cameras)),
+                              lambda v: to_original_frame(v, transform, scale))
     finally:
         pipeline.model.train(was_training)
     return mesh, settings

@@ -1,0 +1,122 @@
+"""Keep the object of an object capture: crop, ground removal and a face budget for the fused mesh.
+
+A capture without masks fuses everything the cameras saw: the ground the object stands on, the room
+or the horizon behind it. Applied after the largest-component clean-up, in this order:
+- `radius` > 0: keep the triangles whose vertices all lie within `radius` × R of the cameras' focus
+  point (the point nearest all optical axes; R = the smallest camera distance to it, 2DGS's
+  bounded-scene radius), so the object at the focus stays and the far background goes;
+- `box`: keep the triangles inside an axis-aligned box given in the data's frame (transforms.json /
+  COLMAP coordinates);
+- `remove_ground`: find the dominant plane of the mesh (RANSAC on its vertices, within
+  `PLANE_TOLERANCE` × R) and, if it holds at least `GROUND_MIN_FRACTION` of the vertices, faces up
+  (within `GROUND_MAX_TILT_DEG`; up is orthogonal to the level cameras' x axes) and lies below the
+  focus point, drop the
+  triangles within `GROUND_BAND` × R above it and everything below it;
+then the largest connected component(s) again (`components`), and `target_faces` > 0 decimates
+(quadric error) to at most that many triangles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional, Tuple
+
+import numpy as np
+import open3d as o3d
+
+from .cleanup import keep_largest_components
+from .tsdf import focus_point
+
+PLANE_TOLERANCE = 0.01  # RANSAC inlier distance, × R
+GROUND_BAND = 0.02  # what lies this close above the ground plane (× R) goes with it
+GROUND_MIN_FRACTION = 0.2  # a ground holds at least this fraction of the mesh's vertices
+GROUND_MAX_TILT_DEG = 25.0  # and its normal is within this angle of the cameras' up direction
+
+
+@dataclass
+class ObjectSelectConfig:
+    """What of the fused mesh is kept (see sugar2d_method/mesh/object_select.py); all off by default."""
+
+    radius: float = 0.0  # keep within radius × (smallest camera distance to the focus point) of the focus; 0 = off
+    box: Optional[Tuple[float, float, float, float, float, float]] = None  # xmin ymin zmin xmax ymax zmax, data frame
+    remove_ground: bool = False  # drop the dominant plane under the object (RANSAC) and what lies below it
+    target_faces: int = 0  # decimate to at most this many triangles (quadric); 0 = keep all
+
+
+@dataclass(frozen=True)
+class CaptureGeometry:
+    focus: np.ndarray  # [3] the point nearest all optical axes (mesh frame)
+    radius: float  # smallest camera distance to it
+    up: np.ndarray  # [3] the world's up direction as the cameras see it (unit)
+
+    @classmethod
+    def from_cameras(cls, c2ws: np.ndarray) -> "CaptureGeometry":
+        """From OpenCV camera-to-world matrices [N,4,4] in the mesh's frame."""
+        focus = focus_point(c2ws)
+        # photos are held level: every camera's x axis is horizontal, so up is the direction most
+        # orthogonal to all of them, signed like the cameras' up (-y in OpenCV)
+        up = np.linalg.svd(c2ws[:, :3, 0])[2][-1]
+        if up @ -c2ws[:, :3, 1].mean(0) < 0:
+            up = -up
+        return cls(focus, float(np.linalg.norm(c2ws[:, :3, 3] - focus, axis=1).min()), up)
+
+
+def _keep_vertices(mesh: o3d.geometry.TriangleMesh, keep: np.ndarray) -> o3d.geometry.TriangleMesh:
+    """The triangles whose three vertices are all kept."""
+    out = o3d.geometry.TriangleMesh(mesh)
+    tris = np.asarray(out.triangles)
+    out.remove_triangles_by_mask(~keep[tris].all(axis=1))
+    out.remove_unreferenced_vertices()
+    return out
+
+
+def ground_plane(mesh: o3d.geometry.TriangleMesh, geometry: CaptureGeometry) -> Optional[np.ndarray]:
+    """The ground plane (a, b, c, d) with unit normal pointing up, or None (see the module docstring)."""
+    vertices = np.asarray(mesh.vertices)
+    if len(vertices) < 3:
+        return None
+    o3d.utility.random.seed(0)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(vertices))
+    plane, inliers = pcd.segment_plane(PLANE_TOLERANCE * geometry.radius, 3, 1000)
+    plane = np.asarray(plane, dtype=np.float64)
+    plane /= np.linalg.norm(plane[:3])
+    if plane[:3] @ geometry.up < 0:
+        plane = -plane
+    tilt = np.degrees(np.arccos(np.clip(plane[:3] @ geometry.up, -1, 1)))
+    above = plane[:3] @ geometry.focus + plane[3] > 0
+    if len(inliers) < GROUND_MIN_FRACTION * len(vertices) or tilt > GROUND_MAX_TILT_DEG or not above:
+        return None
+    return plane
+
+
+def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geometry: CaptureGeometry,
+                  to_data_frame: Callable[[np.ndarray], np.ndarray], components: int = 1,
+                  min_triangles: int = 50) -> o3d.geometry.TriangleMesh:
+    """`mesh` (in the cameras' frame) reduced as `cfg` says; `to_data_frame` maps its vertices to the
+    data's frame (for `box`)."""
+    if cfg.radius < 0 or cfg.target_faces < 0:
+        raise ValueError(f"object selection: radius {cfg.radius} and target_faces {cfg.target_faces} must be >= 0")
+    if cfg.box is not None and not np.all(np.asarray(cfg.box[:3]) < np.asarray(cfg.box[3:])):
+        raise ValueError(f"object selection: box {cfg.box} must be xmin ymin zmin xmax ymax zmax with min < max")
+    if not (cfg.radius > 0 or cfg.box is not None or cfg.remove_ground or cfg.target_faces > 0):
+        return mesh
+    vertices = np.asarray(mesh.vertices)
+    keep = np.ones(len(vertices), dtype=bool)
+    if cfg.radius > 0:
+        keep &= np.linalg.norm(vertices - geometry.focus, axis=1) <= cfg.radius * geometry.radius
+    if cfg.box is not None:
+        data = to_data_frame(vertices)
+        keep &= np.all((data >= np.asarray(cfg.box[:3])) & (data <= np.asarray(cfg.box[3:])), axis=1)
+    mesh = _keep_vertices(mesh, keep)
+    if cfg.remove_ground:
+        plane = ground_plane(mesh, geometry)
+        if plane is not None:
+            height = np.asarray(mesh.vertices) @ plane[:3] + plane[3]
+            mesh = _keep_vertices(mesh, height > GROUND_BAND * geometry.radius)
+    mesh = keep_largest_components(mesh, components, min_triangles)
+    if len(mesh.triangles) == 0:
+        raise ValueError("object selection left no triangles (the crop radius/box holds none of the surface)")
+    if 0 < cfg.target_faces < len(mesh.triangles):
+        mesh = mesh.simplify_quadric_decimation(cfg.target_faces)
+        mesh.remove_unreferenced_vertices()
+    return mesh
