@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The main job on the bundled default scene (called by `./run.sh demo` inside the project venv).
-# Without a GPU the run is CPU-sized (ITERATIONS, default 800, at full resolution, 10-13 min on
-# 2 cores); with CUDA it is the paper's 30k iterations.
+# Without a GPU the run is the CPU budget `sugar2d-preview` (configs/methods/sugar2d-preview.yaml:
+# 800 iterations at full resolution, stage 1 only, 10-13 min on 2 cores); with CUDA it is the
+# paper's `sugar2d` (30k iterations, both stages). ITERATIONS=N overrides the iteration count.
 set -euo pipefail
 SCENE=${SCENE:-demo/bunny}
 OUT=${OUT:-demo/outputs}
@@ -13,13 +14,17 @@ fi
 echo "[demo] oracle: exact GT depth fused with the method's TSDF settings (the best a fused mesh can do)"
 sugar2d-eval oracle "$SCENE" --json "$SCENE/oracle.json"
 if python -c "import torch, sys; sys.exit(0 if torch.cuda.is_available() else 1)"; then
-    ARGS=(--max-num-iterations "${ITERATIONS:-30000}")
+    METHOD=sugar2d
 else
-    ARGS=(--max-num-iterations "${ITERATIONS:-800}" --stop-after-stage1 True)
+    METHOD=sugar2d-preview
 fi
-echo "[demo] training sugar2d stage 1 on $SCENE (${ARGS[*]})"
-ns-train sugar2d --data "$SCENE" --output-dir "$OUT" --vis tensorboard --timestamp demo "${ARGS[@]}"
-CONFIG="$OUT/$(basename "$SCENE")/sugar2d/demo/config.yml"
+ARGS=()
+if [ -n "${ITERATIONS:-}" ]; then
+    ARGS=(--max-num-iterations "$ITERATIONS")
+fi
+echo "[demo] training $METHOD on $SCENE ${ARGS[*]}"
+ns-train "$METHOD" --data "$SCENE" --output-dir "$OUT" --vis tensorboard --timestamp demo "${ARGS[@]}"
+CONFIG="$OUT/$(basename "$SCENE")/$METHOD/demo/config.yml"
 echo "[demo] held-out views against the exact GT depth and normals"
 sugar2d-eval views --load-config "$CONFIG" --scene "$SCENE" --json "$OUT/views.json"
 echo "[demo] stage-1 mesh (written at the end of training) against the GT mesh"

@@ -1,8 +1,9 @@
-"""nerfstudio method registrations of sugar2d (configs only)."""
+"""nerfstudio method registrations of sugar2d: the base configs (paper defaults) built here, every
+registered method a file of `configs/methods/` applied to one of them (`presets.py`)."""
 
 from __future__ import annotations
 
-import copy
+from typing import Dict
 
 from nerfstudio.configs.base_config import MachineConfig, ViewerConfig
 from nerfstudio.data.dataparsers.nerfstudio_dataparser import NerfstudioDataParserConfig
@@ -15,6 +16,7 @@ from nerfstudio.plugins.types import MethodSpecification
 from sugar2d_method.checkpoints import allow_numpy_scalars
 from sugar2d_method.data.datamanager import Sugar2DDataManagerConfig
 from sugar2d_method.device import default_device_type
+from sugar2d_method.presets import build, load_presets, table_rows
 from sugar2d_method.refine.model import PAPER_ITERATIONS as REFINE_ITERATIONS
 from sugar2d_method.refine.model import RefineModelConfig
 from sugar2d_method.stage1.model import Sugar2DModelConfig
@@ -48,8 +50,9 @@ def _trainer(cls: type, method: str, iterations: int, datamanager: Sugar2DDataMa
     )
 
 
-sugar2d = MethodSpecification(
-    config=_trainer(
+def sugar2d_base() -> Sugar2DTrainerConfig:
+    """The paper's sugar2d (stages 1 + 2) with its defaults: the base of configs/methods/*.yaml."""
+    return _trainer(
         Sugar2DTrainerConfig, "sugar2d", STAGE1_ITERATIONS,
         Sugar2DDataManagerConfig(dataparser=NerfstudioDataParserConfig(load_3D_points=True), cache_images_type="uint8"),
         Sugar2DModelConfig(),
@@ -62,12 +65,12 @@ sugar2d = MethodSpecification(
             "scales": _adam(5e-3),
             "quats": _adam(1e-3),
         },
-    ),
-    description="2D-SuGaR: 2DGS surfels with Metric3D depth/normal priors, TSDF mesh, mesh-Gaussian refinement.",
-)
+    )
 
-sugar2d_refine = MethodSpecification(
-    config=_trainer(
+
+def refine_base() -> TrainerConfig:
+    """Stage 2 alone with the paper's defaults (SuGaR refinement learning rates)."""
+    return _trainer(
         TrainerConfig, "sugar2d-refine", REFINE_ITERATIONS,
         Sugar2DDataManagerConfig(dataparser=NerfstudioDataParserConfig(load_3D_points=False), cache_images_type="uint8",
                                  load_priors=False),
@@ -81,44 +84,25 @@ sugar2d_refine = MethodSpecification(
             "features_rest": _adam(2.5e-3 / 20),
             "opacities": _adam(0.05),
         },
-    ),
-    description="2D-SuGaR stage 2 alone: refine a stage-1 mesh with one thin Gaussian per triangle "
-                "(--pipeline.model.stage1-run RUN).",
-)
+    )
 
 
-def _variant(method: str, description: str, stop_after_stage1: bool = False, load_priors: bool = True,
-             refine_strict_2d: bool = False, refine_strict_2d_regularizers: bool = False,
-             **model: object) -> MethodSpecification:
-    """An ablation of `sugar2d` by config switches only (paper Tables 2 and 3)."""
-    cfg = copy.deepcopy(sugar2d.config)
-    cfg.method_name = method
-    cfg.stop_after_stage1 = stop_after_stage1
-    cfg.refine_strict_2d = refine_strict_2d
-    cfg.refine_strict_2d_regularizers = refine_strict_2d_regularizers
-    cfg.pipeline.datamanager.load_priors = load_priors
-    for key, value in model.items():
-        setattr(cfg.pipeline.model, key, value)
-    return MethodSpecification(config=cfg, description=description)
+BASES = {"sugar2d": sugar2d_base, "sugar2d-refine": refine_base}
+PRESETS = load_presets()
+METHODS: Dict[str, MethodSpecification] = {
+    p.name: MethodSpecification(config=build(p, BASES), description=p.description) for p in PRESETS}
+ABLATIONS = table_rows(PRESETS, 2)  # Table 2 rows, in order
+REFINEMENTS = table_rows(PRESETS, 3)  # Table 3 rows
 
 
-# Table 2, cumulative rows: plain 2DGS, + normal init, + normal prior, + depth init (with the DBSCAN
-# pruning of its floaters: the full stage 1), + refinement (= sugar2d).
-_STAGE1_OFF = {"init_depth_samples": False, "init_normals": False, "lambda_normal_prior": 0.0, "dbscan": False}
-sugar2d_2dgs = _variant("sugar2d-2dgs", "Table 2 baseline: plain 2DGS (no priors, no DBSCAN, no refinement), TSDF mesh.",
-                        stop_after_stage1=True, load_priors=False, **_STAGE1_OFF)
-sugar2d_ni = _variant("sugar2d-ni", "Table 2: 2DGS + normal init (SfM surfels oriented by the prior normals).",
-                      stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True})
-sugar2d_np = _variant("sugar2d-np", "Table 2: 2DGS + normal init + normal prior loss.",
-                      stop_after_stage1=True, **{**_STAGE1_OFF, "init_normals": True, "lambda_normal_prior": 0.1})
-sugar2d_coarse = _variant("sugar2d-coarse", "Table 2: full stage 1 (+ depth init, DBSCAN pruning unless masks composite the background), its TSDF mesh, no refinement.",
-                          stop_after_stage1=True)
-# Table 3: refinement variants (relaxed 3D is sugar2d itself)
-sugar2d_strict2d = _variant("sugar2d-strict2d", "Table 3: refinement with strict 2D surfels on the triangles.",
-                            refine_strict_2d=True)
-sugar2d_strict2d_reg = _variant("sugar2d-strict2d-reg",
-                                "Table 3: refinement with strict 2D surfels plus the 2DGS depth-normal/distortion terms.",
-                                refine_strict_2d=True, refine_strict_2d_regularizers=True)
+def entry_point_name(method: str) -> str:
+    """The attribute an entry point names for a method: sugar2d-2dgs -> sugar2d_2dgs."""
+    return method.replace("-", "_")
 
-ABLATIONS = ("sugar2d-2dgs", "sugar2d-ni", "sugar2d-np", "sugar2d-coarse", "sugar2d")  # Table 2 rows, in order
-REFINEMENTS = ("sugar2d", "sugar2d-strict2d", "sugar2d-strict2d-reg")  # Table 3 rows
+
+def __getattr__(attr: str) -> MethodSpecification:
+    """`sugar2d_method.configs:<method with _>`: what the nerfstudio entry points load (pyproject.toml)."""
+    for name, spec in METHODS.items():
+        if entry_point_name(name) == attr:
+            return spec
+    raise AttributeError(f"module {__name__!r} has no attribute {attr!r} (methods: {', '.join(METHODS)})")

@@ -140,3 +140,26 @@ def test_bad_options(tmp_path):
     with pytest.raises(ValueError, match="--spp 0"):
         write_scene(tmp_path / "b", SynthConfig(**{**TINY, "spp": 0}))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_eval_mesh_with_the_scene_reports_the_crop_and_the_ground(scene, tmp_path):
+    import subprocess
+    import sys
+
+    import open3d as o3d
+
+    from sugar2d_method.mesh.tsdf import TSDFConfig
+
+    _, _, mesh = oracle(scene, TSDFConfig(voxel_size=0.04, sdf_trunc=0.2), samples=5000)
+    o3d.io.write_triangle_mesh(str(tmp_path / "pred.ply"), mesh)
+    exe = str(Path(sys.executable).parent / "sugar2d-eval")
+    args = [exe, "mesh", "--gt", str(scene / "gt_mesh.ply"), "--pred", str(tmp_path / "pred.ply"), "--samples", "5000"]
+    out = subprocess.run(args + ["--scene", str(scene), "--json", "-"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["ground_samples"] > 0 and result["ground_rms_rel"] < 0.01 and result["fscore_1"] > 0.8
+    plain = tmp_path / "plain"
+    (plain).mkdir()
+    (plain / "transforms.json").write_text(json.dumps({"frames": []}))
+    bad = subprocess.run(args + ["--scene", str(plain)], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "records no ground" in bad.stderr

@@ -4,7 +4,8 @@ mesh metrics against the scene's ground truth, `ns-eval` image metrics, Gaussian
 Each run lives in OUT/runs/<scene>/<method>/ and ends with `result.json`; a run whose result
 exists is skipped, so an interrupted benchmark resumes. Scene kinds:
 - synthetic (`gt_mesh.ply`, e.g. `sugar2d-synth`): nerfstudio-data parser, `sugar2d-eval mesh`
-  figures (Chamfer, F@1%, F@0.5%, NC) against the GT mesh in the scene's frame;
+  figures (Chamfer, F@1%, F@0.5%, NC) against the GT mesh in the scene's frame (on a scene with a
+  ground: on the object crop, plus the ground's flatness, as `sugar2d-eval mesh --scene`);
 - DTU scan (`cameras.npz` + `mask/` + `sparse/0`, 2DGS's preprocessed layout, folder `scan<N>`):
   colmap parser, the DTU Chamfer protocol (`eval/dtu.py`) with `--dtu-root`;
 - anything else nerfstudio-data reads: timings and image metrics only.
@@ -136,13 +137,14 @@ def mesh_metrics(scene: Path, mesh: Path, settings: BenchSettings) -> dict:
 
     kind = scene_kind(scene)
     if kind == "synthetic":
-        from sugar2d_method.eval.mesh_metrics import compare_meshes
+        from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region
+        from sugar2d_method.eval.oracle import load_transforms
 
         gt, pred = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply")), o3d.io.read_triangle_mesh(str(mesh))
-        m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(pred.vertices),
-                           np.asarray(pred.triangles), samples=200000)
+        m, flat = compare_in_region(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(pred.vertices),
+                                    np.asarray(pred.triangles), ObjectRegion.from_meta(load_transforms(scene)), samples=200000)
         return {"chamfer": m.chamfer, "fscore_1": m.fscore_1, "fscore_0_5": m.fscore_0_5,
-                "normal_consistency": m.normal_consistency, "unit": "scene"}
+                "normal_consistency": m.normal_consistency, "unit": "scene", **(flat.as_dict() if flat else {})}
     if kind == "dtu":
         if settings.dtu_root is None:
             return {"note": "DTU scan without --dtu-root: no Chamfer"}

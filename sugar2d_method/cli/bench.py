@@ -1,5 +1,6 @@
-"""`sugar2d-bench --scenes A B --methods sugar2d sugar2d-2dgs ... --output OUT`: train, export,
-evaluate and report every method on every scene (see sugar2d_method/bench/runner.py)."""
+"""`sugar2d-bench --scenes A B --methods sugar2d sugar2d-2dgs ... --output OUT` (or `--suite
+configs/bench/NAME.yaml [--root DIR]`): train, export, evaluate and report every method on every scene
+(see sugar2d_method/bench/runner.py and bench/suite.py)."""
 
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ from sugar2d_method.cli.common import run_cli
 class BenchArgs:
     """Run methods on scenes (finished runs are skipped) and write OUT/report.md with plots."""
 
-    scenes: List[Path]  # nerfstudio-data scenes (sugar2d-synth: with gt_mesh.ply) or DTU scans (scan<N>)
+    scenes: List[Path] = field(default_factory=list)  # nerfstudio-data scenes (sugar2d-synth: with gt_mesh.ply) or DTU scans (scan<N>)
+    suite: Optional[Path] = None  # a benchmark suite (configs/bench/*.yaml): scenes and settings; flags given here override it
+    root: Optional[Path] = None  # the folder the suite's scenes are in (default: the suite's root)
     methods: List[str] = field(default_factory=lambda: ["sugar2d-2dgs", "sugar2d-ni", "sugar2d-np", "sugar2d-coarse",
                                                         "sugar2d"])  # paper Table 2 rows
     output: Path = Path("outputs/bench")
@@ -34,12 +37,37 @@ class BenchArgs:
     normals: bool = True  # render the normal-map comparison
 
 
+def parse_args(argv: Optional[List[str]] = None) -> BenchArgs:
+    """The command line, on top of the `--suite` file's settings when one is given."""
+    import argparse
+    import dataclasses
+
+    from sugar2d_method.bench.suite import prepare_scenes, read_suite
+    from sugar2d_method.presets import apply_overrides
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--suite", type=Path)
+    known, _ = pre.parse_known_args(argv)
+    if known.suite is None:
+        return tyro.cli(BenchArgs, args=argv)
+    settable = [f.name for f in dataclasses.fields(BenchArgs) if f.name not in ("suite", "root", "scenes")]
+    suite = read_suite(known.suite, settable)
+    base = BenchArgs(suite=known.suite)
+    apply_overrides(base, suite.settings, str(known.suite))
+    a = tyro.cli(BenchArgs, args=argv, default=base)
+    if not a.scenes:
+        a.scenes = prepare_scenes(suite, a.root or suite.root)
+    return a
+
+
 def entrypoint() -> None:
     def main() -> None:
         from sugar2d_method.bench.report import render_normals, write_report
         from sugar2d_method.bench.runner import BenchSettings, run_one, scene_kind
 
-        a = tyro.cli(BenchArgs)
+        a = parse_args()
+        if not a.scenes:
+            raise ValueError("--scenes: no scene given (or a --suite file that lists them)")
         for scene in a.scenes:
             if not scene.is_dir():
                 raise ValueError(f"--scenes: {scene} is not a folder")
