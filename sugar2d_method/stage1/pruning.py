@@ -15,7 +15,7 @@ Masked scenes: where the scene masks composite the training target over a random
 "auto" background on a masked scene), a surfel in empty space covers pixels whose colour changes
 every step, so the photometric loss already removes floaters. DBSCAN's "largest cluster" rule then
 mostly removes real surface that few views see, which gaps wider than eps cut off from the main
-cloud (two synthetic scenes, `benchmarks/RESULTS.md`, sixth session). `dbscan_applies` therefore
+cloud (two synthetic scenes, `benchmarks/RESULTS.md`, Stage 1, 2026-12-12). `dbscan_applies` therefore
 skips it there unless `dbscan_with_masks` asks for it; unmasked captures keep the paper's pruning.
 """
 
