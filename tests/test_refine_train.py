@@ -40,6 +40,9 @@ def test_two_stages_in_one_command_and_stage2_alone(tmp_path):
     exported = run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir",
                     tmp_path / "export"], tmp_path)
     assert "refined stage-2 mesh" in exported.stdout
+    run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir", tmp_path / "tex",
+            "--texture", "--texture-size", "128", "--texture-source", "gaussians", "--format", "obj"], tmp_path)
+    assert {"mesh.obj", "mesh.mtl", "mesh.png"} <= {p.name for p in (tmp_path / "tex").iterdir()}
     alone = run_ok([BIN / "ns-train", "sugar2d-refine", "--data", scene, "--output-dir", tmp_path / "alone", "--vis",
                  "tensorboard", "--timestamp", "run", "--max-num-iterations", "5", "--steps-per-eval-image", "1000",
                  "--pipeline.model.stage1-run", run_dir, "--pipeline.model.strict-2d", "True"], tmp_path)

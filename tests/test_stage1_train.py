@@ -55,6 +55,13 @@ def test_train_eval_and_resume(tmp_path):
                     tmp_path / "export", "--format", "obj", "--extraction.depth", "expected"], tmp_path)
     assert "original frame" in exported.stdout
     assert len(o3d.io.read_triangle_mesh(str(tmp_path / "export" / "mesh.obj")).triangles) > 100
+    run_ok([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
+            tmp_path / "textured", "--texture", "--texture-size", "256", "--format", "glb"], tmp_path)
+    from sugar2d_method.eval.texture_views import load_coloured_mesh
+
+    textured = load_coloured_mesh(tmp_path / "textured" / "mesh.glb")  # baked from the training photos
+    assert textured.texture.shape == (256, 256, 3) and textured.texture.std() > 0.02
+    assert np.abs(textured.vertices).max() < 1.5  # the data's frame, like the vertex-coloured export
     run_ok([BIN / "sugar2d-export", "gaussians", "--load-config", run_dir / "config.yml", "--output-dir",
          tmp_path / "export"], tmp_path)
     header = (tmp_path / "export" / "surfels.ply").read_bytes()[:4000].decode("latin-1")

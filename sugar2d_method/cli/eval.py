@@ -1,11 +1,11 @@
-"""`sugar2d-eval mesh|oracle|dtu|views`: mesh and rendered-geometry quality against ground truth."""
+"""`sugar2d-eval mesh|oracle|dtu|views|texture`: mesh, rendered-geometry and colour quality against ground truth."""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Optional, Union
+from typing import Annotated, List, Literal, Optional, Union
 
 import numpy as np
 import open3d as o3d
@@ -60,6 +60,16 @@ class ViewsCmd:
 
     load_config: Path  # the run's config.yml
     scene: Path  # the sugar2d-synth scene it was trained on (GT maps)
+    json: Optional[Path] = None
+
+
+@dataclass
+class TextureCmd:
+    """PSNR/SSIM of coloured meshes (textured or vertex-coloured) rendered at a scene's views."""
+
+    scene: Path  # the scene the meshes were made from (transforms.json, images/), meshes in its frame
+    meshes: List[Path]  # textured (.obj/.glb/.ply with UVs + image) or vertex-coloured (.ply) meshes
+    split: Literal["eval", "train", "all"] = "eval"  # nerfstudio's held-out views (as ns-eval), training views, or all
     json: Optional[Path] = None
 
 
@@ -119,7 +129,8 @@ def report(result: dict, text: str, json_path: Optional[Path]) -> None:
 def entrypoint() -> None:
     def main() -> None:
         cmd = tyro.cli(Union[Annotated[MeshCmd, tyro.conf.subcommand("mesh")], Annotated[OracleCmd, tyro.conf.subcommand("oracle")],
-                             Annotated[DTUCmd, tyro.conf.subcommand("dtu")], Annotated[ViewsCmd, tyro.conf.subcommand("views")]])
+                             Annotated[DTUCmd, tyro.conf.subcommand("dtu")], Annotated[ViewsCmd, tyro.conf.subcommand("views")],
+                             Annotated[TextureCmd, tyro.conf.subcommand("texture")]])
         if isinstance(cmd, MeshCmd):
             gt_v, gt_f = read_mesh(cmd.gt, "gt")
             pr_v, pr_f = read_mesh(cmd.pred, "pred")
@@ -135,6 +146,13 @@ def entrypoint() -> None:
             r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
             text = f"scan {cmd.scan}: accuracy {r.accuracy:.3f} mm, completeness {r.completeness:.3f} mm, Chamfer {r.chamfer:.3f} mm"
             report({"scan": cmd.scan, "mesh": str(cmd.mesh), **vars(r)}, text, cmd.json)
+        elif isinstance(cmd, TextureCmd):
+            from sugar2d_method.eval.texture_views import load_coloured_mesh, photo_errors
+
+            rows = [{"mesh": str(m), **photo_errors(load_coloured_mesh(m), cmd.scene, cmd.split)} for m in cmd.meshes]
+            text = "\n".join(f"{r['mesh']}: PSNR {r['psnr']:.2f} dB, SSIM {r['ssim']:.4f} over {r['views']} {cmd.split} views "
+                             f"({r['faces']} faces, {100 * r['coverage']:.1f}% of the pixels)" for r in rows)
+            report({"scene": str(cmd.scene), "split": cmd.split, "meshes": rows}, text, cmd.json)
         elif isinstance(cmd, ViewsCmd):
             r = views_errors(cmd.load_config, cmd.scene)
             text = (f"{r['views']} held-out views: median depth error {r['depth_abs']:.5f} ({100 * r['depth_rel']:.2f}%), "

@@ -25,8 +25,11 @@ class MeshExport:
     load_config: Path  # RUN/config.yml of a trained run
     output_dir: Path  # where mesh.<format> goes
     frame: Literal["original", "normalized"] = "original"  # original = the data's world frame (undoes nerfstudio's transform)
-    format: Literal["ply", "obj"] = "ply"
+    format: Literal["ply", "obj", "glb"] = "ply"  # glb: textured only (with --texture)
     extraction: MeshExtractionConfig = field(default_factory=MeshExtractionConfig)
+    texture: bool = False  # a UV atlas (xatlas) and a texture image instead of vertex colours (mesh/texture.py)
+    texture_size: int = 2048  # texture width = height in pixels
+    texture_source: Literal["photos", "gaussians"] = "photos"  # bake the training photos, or (stage 2) the bound Gaussians' colours
 
 
 @dataclass
@@ -54,21 +57,71 @@ def export_mesh(cmd: MeshExport) -> Path:
 
     from sugar2d_method.refine.model import RefineModel
 
+    if cmd.format == "glb" and not cmd.texture:
+        raise ValueError("--format glb: only for textured meshes (add --texture)")
+    if cmd.texture and cmd.texture_size < 16:
+        raise ValueError(f"--texture-size {cmd.texture_size}: expected at least 16 pixels")
     pipeline, checkpoint, step = _load(cmd.load_config)
     path = Path(cmd.output_dir) / f"mesh.{cmd.format}"
-    if isinstance(pipeline.model, RefineModel):  # stage 2: its refined mesh as is
-        mesh = pipeline.model.refined_mesh(cmd.frame)
+    refined = isinstance(pipeline.model, RefineModel)
+    if cmd.texture_source == "gaussians" and not refined:
+        raise ValueError("--texture-source gaussians: only a stage-2 run has Gaussians bound to its triangles")
+    if refined:  # stage 2: its refined mesh as is
+        mesh = pipeline.model.refined_mesh("normalized")
         how = "refined stage-2 mesh"
     else:
         mesh, settings = mesh_from_pipeline(pipeline, cmd.extraction,
                                             progress=lambda it: track(it, description="rendering + TSDF fusion"))
-        if cmd.frame == "original":
-            outputs = pipeline.datamanager.train_dataparser_outputs
-            mesh = mesh_to_original_frame(mesh, outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale))
         how = f"TSDF voxel {settings.voxel_size:.4g} and trunc {settings.sdf_trunc:.4g} nerfstudio units"
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
+    if cmd.texture:
+        return export_textured(cmd, pipeline, mesh, path, transform, scale, f"checkpoint step {step}, {how}")
+    if cmd.frame == "original":
+        mesh = mesh_to_original_frame(mesh, transform, scale)
     write_mesh(mesh, path)
     print(f"wrote {path}: {len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles ({cmd.frame} frame; "
           f"checkpoint step {step}, {how})")
+    return path
+
+
+def training_views(pipeline):
+    """(K, OpenCV w2c, RGB float) of the training views as the model saw them, at the images' size."""
+    import copy
+
+    import numpy as np
+
+    from sugar2d_method.mesh.extract import camera_matrices
+
+    cached = pipeline.datamanager.cached_train
+    cameras = copy.deepcopy(pipeline.datamanager.train_dataset.cameras)
+    for idx, data in enumerate(cached):
+        image = data["image"].cpu().numpy()[..., :3]
+        image = image.astype(np.float64) / 255.0 if image.dtype == np.uint8 else image.astype(np.float64)
+        cam = cameras[idx : idx + 1]
+        cam.rescale_output_resolution(image.shape[0] / int(cam.height[0, 0]))
+        K, w2c = camera_matrices(cam, 0)
+        yield K, w2c, image
+
+
+def export_textured(cmd: MeshExport, pipeline, mesh, path: Path, transform, scale: float, how: str) -> Path:
+    """Atlas, bake (photos or stage 2's Gaussians) in nerfstudio's frame, write in the asked frame."""
+    import numpy as np
+    from rich.progress import track
+
+    from sugar2d_method.frames import to_original_frame
+    from sugar2d_method.mesh.texture import bake_face_colors, bake_texture, uv_atlas, write_textured
+
+    atlas = uv_atlas(np.asarray(mesh.vertices), np.asarray(mesh.triangles))
+    if cmd.texture_source == "gaussians":
+        texture = bake_face_colors(atlas, cmd.texture_size, pipeline.model.face_colors())
+    else:
+        texture = bake_texture(atlas, cmd.texture_size, training_views(pipeline),
+                               progress=lambda views: track(views, description="baking the texture"))
+    vertices = to_original_frame(atlas.vertices, transform, scale) if cmd.frame == "original" else atlas.vertices
+    files = write_textured(path, vertices, atlas.faces, atlas.uvs, texture)
+    print(f"wrote {', '.join(str(f) for f in files)}: {len(vertices)} vertices, {len(atlas.faces)} triangles, "
+          f"{cmd.texture_size}² texture from the {cmd.texture_source} ({cmd.frame} frame; {how})")
     return path
 
 

@@ -273,12 +273,16 @@ class RefineModel(Model):
                 {"img": torch.cat([gt, rgb], dim=1), "normal": outputs["normal"]})
 
     # --- outputs ------------------------------------------------------------------------------
+    def face_colors(self) -> np.ndarray:
+        """[F,3] the view-independent (DC) colour of each triangle's Gaussian, in [0,1]."""
+        return (self.gauss_params["features_dc"].detach().cpu().numpy() * SH_C0 + 0.5).clip(0, 1)
+
     def refined_mesh(self, frame: str = "original") -> o3d.geometry.TriangleMesh:
         """The optimised vertices with the original faces; vertex colours = mean DC colour of the faces."""
         with torch.no_grad():
             v = self.vertices.detach().cpu().numpy().astype(np.float64)
             f = self.faces.cpu().numpy()
-            face_rgb = (self.gauss_params["features_dc"].detach().cpu().numpy() * SH_C0 + 0.5).clip(0, 1)
+            face_rgb = self.face_colors()
         acc = np.zeros((len(v), 3))
         cnt = np.zeros(len(v))
         for k in range(3):
