@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import trimesh
 import open3d as o3d
 import pytest
 
@@ -43,6 +44,9 @@ def test_two_stages_in_one_command_and_stage2_alone(tmp_path):
     run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir", tmp_path / "tex",
             "--texture", "--texture-size", "128", "--texture-source", "gaussians", "--format", "obj"], tmp_path)
     assert {"mesh.obj", "mesh.mtl", "mesh.png"} <= {p.name for p in (tmp_path / "tex").iterdir()}
+    run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir", tmp_path / "small",
+            "--extraction.select.target-faces", "60"], tmp_path)
+    assert len(trimesh.load(tmp_path / "small" / "mesh.ply", force="mesh", process=False).faces) <= 60  # the face budget
     alone = run_ok([BIN / "ns-train", "sugar2d-refine", "--data", scene, "--output-dir", tmp_path / "alone", "--vis",
                  "tensorboard", "--timestamp", "run", "--max-num-iterations", "5", "--steps-per-eval-image", "1000",
                  "--pipeline.model.stage1-run", run_dir, "--pipeline.model.strict-2d", "True"], tmp_path)

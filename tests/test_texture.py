@@ -111,6 +111,12 @@ def test_bad_input_is_refused_in_one_line(tmp_path):
 
     with pytest.raises(ValueError, match="--format glb: only for textured meshes"):
         export_mesh(MeshExport(load_config=tmp_path / "none.yml", output_dir=tmp_path, format="glb"))
+    from sugar2d_method.mesh.extract import MeshExtractionConfig
+    from sugar2d_method.mesh.object_select import ObjectSelectConfig
+
+    with pytest.raises(ValueError, match="--texture-source gaussians: .* baked as is"):
+        export_mesh(MeshExport(load_config=tmp_path / "none.yml", output_dir=tmp_path, texture=True, texture_source="gaussians",
+                               extraction=MeshExtractionConfig(select=ObjectSelectConfig(target_faces=100))))
     plain = o3d.geometry.TriangleMesh.create_box()
     o3d.io.write_triangle_mesh(str(tmp_path / "plain.ply"), plain)
     with pytest.raises(ValueError, match="neither a texture .* nor vertex colours"):

@@ -59,6 +59,10 @@ def export_mesh(cmd: MeshExport) -> Path:
 
     if cmd.format == "glb" and not cmd.texture:
         raise ValueError("--format glb: only for textured meshes (add --texture)")
+    sel = cmd.extraction.select
+    if cmd.texture_source == "gaussians" and (sel.radius > 0 or sel.box is not None or sel.remove_ground or sel.target_faces > 0):
+        raise ValueError("--texture-source gaussians: the Gaussians belong to the refined mesh's triangles, so it is baked "
+                         "as is (no --extraction.select.*; use --texture-source photos for a cropped or decimated mesh)")
     if cmd.texture and cmd.texture_size < 16:
         raise ValueError(f"--texture-size {cmd.texture_size}: expected at least 16 pixels")
     pipeline, checkpoint, step = _load(cmd.load_config)
@@ -66,15 +70,22 @@ def export_mesh(cmd: MeshExport) -> Path:
     refined = isinstance(pipeline.model, RefineModel)
     if cmd.texture_source == "gaussians" and not refined:
         raise ValueError("--texture-source gaussians: only a stage-2 run has Gaussians bound to its triangles")
-    if refined:  # stage 2: its refined mesh as is
-        mesh = pipeline.model.refined_mesh("normalized")
+    outputs = pipeline.datamanager.train_dataparser_outputs
+    transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
+    if refined:  # stage 2: its refined mesh, with only the object selection of --extraction.select
+        from sugar2d_method.frames import to_original_frame
+        from sugar2d_method.mesh.extract import opencv_c2ws
+        from sugar2d_method.mesh.object_select import CaptureGeometry, select_object
+
+        geometry = CaptureGeometry.from_cameras(opencv_c2ws(pipeline.datamanager.train_dataset.cameras))
+        mesh = select_object(pipeline.model.refined_mesh("normalized"), cmd.extraction.select, geometry,
+                             lambda v: to_original_frame(v, transform, scale), cmd.extraction.components,
+                             cmd.extraction.min_triangles)
         how = "refined stage-2 mesh"
     else:
         mesh, settings = mesh_from_pipeline(pipeline, cmd.extraction,
                                             progress=lambda it: track(it, description="rendering + TSDF fusion"))
         how = f"TSDF voxel {settings.voxel_size:.4g} and trunc {settings.sdf_trunc:.4g} nerfstudio units"
-    outputs = pipeline.datamanager.train_dataparser_outputs
-    transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
     if cmd.texture:
         return export_textured(cmd, pipeline, mesh, path, transform, scale, f"checkpoint step {step}, {how}")
     if cmd.frame == "original":
