@@ -53,12 +53,19 @@ def load_coloured_mesh(path: Path) -> ColouredMesh:
     return ColouredMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), colors=np.asarray(colors)[:, :3] / 255.0)
 
 
-def render(mesh: ColouredMesh, K: np.ndarray, c2w: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """(RGB [H,W,3] in [0,1], covered [H,W] bool) of the mesh from an OpenCV camera."""
-    from sugar2d_method.synth.render import bilinear
-
+def raycasting_scene(mesh: ColouredMesh) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    return scene
+
+
+def render(mesh: ColouredMesh, K: np.ndarray, c2w: np.ndarray, width: int, height: int,
+           scene: Optional[o3d.t.geometry.RaycastingScene] = None) -> tuple[np.ndarray, np.ndarray]:
+    """(RGB [H,W,3] in [0,1], covered [H,W] bool) of the mesh from an OpenCV camera (`scene`: the
+    mesh's ray-casting scene, built once by the caller for many views)."""
+    from sugar2d_method.synth.render import bilinear
+
+    scene = scene or raycasting_scene(mesh)
     xs, ys = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
     dirs = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1) @ c2w[:3, :3].T
     rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).astype(np.float32)
@@ -93,10 +100,11 @@ def photo_errors(mesh: ColouredMesh, scene: Path, split: Literal["eval", "train"
 
     meta = load_transforms(scene)
     psnrs, ssims, coverage = [], [], []
+    caster = raycasting_scene(mesh)
     for frame in split_frames(meta, Path(scene), split):
         photo = np.asarray(Image.open(Path(scene) / frame["file_path"]).convert("RGB"), dtype=np.float64) / 255.0
         K, c2w = frame_camera(meta, frame)
-        rgb, covered = render(mesh, K, c2w, photo.shape[1], photo.shape[0])
+        rgb, covered = render(mesh, K, c2w, photo.shape[1], photo.shape[0], caster)
         if not covered.any():
             continue
         mse = ((rgb[covered] - photo[covered]) ** 2).mean()

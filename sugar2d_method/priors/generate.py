@@ -118,9 +118,11 @@ def generate_priors(root: Path, source, image_paths: Sequence[Path], Ks: np.ndar
     manifest.update({"identity": identity, **identity, **source.describe(),
                      "date": datetime.datetime.now().isoformat(timespec="seconds")})
     images: Dict[str, dict] = manifest.setdefault("images", {})
-    pending = [i for i, p in enumerate(image_paths)
-               if not (Path(p).stem in images and _prior_paths(root, Path(p).stem)["depth"].is_file()
-                       and _prior_paths(root, Path(p).stem)["normal"].is_file())]
+    def done(stem: str) -> bool:
+        paths = _prior_paths(root, stem)
+        return stem in images and paths["depth"].is_file() and paths["normal"].is_file()
+
+    pending = [i for i, p in enumerate(image_paths) if not done(Path(p).stem)]
     kind = source.depth_kind
     deferred: Dict[int, Tuple[Prediction, np.ndarray, float]] = {}  # metric fallbacks wait for the scene scale
 
