@@ -25,3 +25,14 @@ def test_3000_iterations_keep_proportions():
 def test_bad_length():
     with pytest.raises(ValueError, match="max_num_iterations"):
         scaled_schedule(0)
+
+
+def test_densify_window_covers_the_views():
+    # a short run averages the densification gradient over one pass of the views, not 3 steps
+    assert scaled_schedule(1000).densify_interval == 3
+    assert scaled_schedule(1000, views=48).densify_interval == 48
+    # never longer than the paper's interval, and a 30k run is the paper's whatever the view count
+    assert scaled_schedule(1000, views=500).densify_interval == 100
+    assert scaled_schedule(30000, views=64).densify_interval == 100
+    assert scaled_schedule(30000, views=500).densify_interval == 100
+    assert scaled_schedule(1000, views=48).densify_until == scaled_schedule(1000).densify_until

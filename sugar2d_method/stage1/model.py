@@ -65,6 +65,7 @@ class Sugar2DModelConfig(ModelConfig):
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
     dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
+    densify_window_views: bool = True  # not in the paper: a short run densifies at most once per pass over the training views (stage1/schedule.py); False = the interval scaled as every other step
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
@@ -186,7 +187,8 @@ class Sugar2DModel(Model):
     @property
     def schedule(self) -> RunSchedule:
         total = int(self.schedule_total) or PAPER_ITERATIONS
-        return scaled_schedule(total, self.config.schedule)
+        views = int(self.num_train_data) if self.config.densify_window_views else 0
+        return scaled_schedule(total, self.config.schedule, views)
 
     def configure_schedule(self, total: int) -> None:
         """Fix the run length the schedule scales to (kept across a resume: it is a saved buffer)."""

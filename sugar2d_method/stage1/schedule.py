@@ -4,6 +4,14 @@ Every step number below is the paper's (2DGS `train.py` / 2D-SuGaR §2.1) for a 
 A run of T iterations uses round(step · T / 30000) for each, so `--max-num-iterations 3000` keeps the
 paper's proportions (densify 50–1500 every 10, opacity reset every 300, SH +1 every 100, Ld from
 300, Lc from 700, DBSCAN at 700, position LR decayed over 3000). Intervals never drop below 1.
+
+The densification interval is also the window over which 2DGS averages each surfel's view-space
+gradient before it clones or splits: at 30k iterations, 100 steps, one to two passes over a DTU
+scan's 49–64 views. Scaled to a short run that window shrinks to a few views (3 at 1000
+iterations), the average is a handful of noisy samples from surfels that had no time to settle,
+and the ~150 densifications multiply the count on every textured or unconstrained region.
+`scaled_schedule(..., views=N)` therefore keeps the window at least one pass over the N training
+views, never longer than the paper's interval, so a 30k run is unchanged.
 """
 
 from __future__ import annotations
@@ -44,8 +52,9 @@ class RunSchedule:
     dbscan_at: int
 
 
-def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule()) -> RunSchedule:
-    """Scale every step of `paper` by total / 30000 (intervals at least 1)."""
+def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule(), views: int = 0) -> RunSchedule:
+    """Scale every step of `paper` by total / 30000 (intervals at least 1); with `views` > 0 the
+    densification interval is at least min(views, the paper's interval) (see the module docstring)."""
     if total <= 0:
         raise ValueError(f"max_num_iterations: expected a positive iteration count, got {total}")
     f = total / PAPER_ITERATIONS
@@ -53,7 +62,7 @@ def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule()) -> RunSc
     every = lambda step: max(1, at(step))  # noqa: E731
     return RunSchedule(
         total=total, densify_from=at(paper.densify_from), densify_until=at(paper.densify_until),
-        densify_interval=every(paper.densify_interval), opacity_reset_interval=every(paper.opacity_reset_interval),
+        densify_interval=max(every(paper.densify_interval), min(views, paper.densify_interval)), opacity_reset_interval=every(paper.opacity_reset_interval),
         size_prune_from=at(paper.size_prune_from), sh_interval=every(paper.sh_interval),
         distortion_from=at(paper.distortion_from), depth_normal_from=at(paper.depth_normal_from),
         dbscan_at=at(paper.dbscan_at),
