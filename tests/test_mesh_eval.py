@@ -52,6 +52,19 @@ def test_known_scale_of_a_sphere():
     assert m.accuracy == pytest.approx(0.05, rel=0.03) and m.completeness == pytest.approx(0.05, rel=0.03)
 
 
+def test_signed_offset_tells_inside_from_outside():
+    v, f = sphere(1.0)
+    for r, sign in ((0.995, -1), (1.005, 1)):
+        v2, f2 = sphere(r)
+        m = compare_meshes(v, f, v2, f2, samples=50000)
+        # the tessellated sphere of radius r lies |1 - r| from the other one, on the side of its sign
+        assert m.signed_offset_median == pytest.approx(sign * 0.005, abs=1e-3)
+        assert m.inside_fraction == (1.0 if sign < 0 else 0.0)
+        assert m.signed_offset_median_rel == pytest.approx(m.signed_offset_median / m.diagonal)
+    itself = compare_meshes(v, f, v, f, samples=50000)
+    assert abs(itself.signed_offset_median) < 1e-5
+
+
 def test_noise_lowers_normal_consistency_not_much_distance():
     v, f = sphere(1.0)
     rng = np.random.default_rng(0)

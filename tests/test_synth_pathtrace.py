@@ -158,6 +158,13 @@ def test_eval_mesh_with_the_scene_reports_the_crop_and_the_ground(scene, tmp_pat
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert result["ground_samples"] > 0 and result["ground_rms_rel"] < 0.01 and result["fscore_1"] > 0.8
+    # the systematic error in training pixels at the object: one pixel = camera distance / focal length
+    meta = json.loads((scene / "transforms.json").read_text())
+    box = np.asarray(meta["sugar2d_synth"]["object_bbox"])
+    dist = [np.linalg.norm(np.asarray(fr["transform_matrix"])[:3, 3] - box.mean(0)) for fr in meta["frames"]]
+    assert result["pixel_size"] == pytest.approx(np.median(dist) / meta["fl_x"], rel=1e-6)
+    assert result["signed_offset_median_px"] == pytest.approx(result["signed_offset_median"] / result["pixel_size"])
+    assert 0 < result["inside_fraction"] < 1
     plain = tmp_path / "plain"
     (plain).mkdir()
     (plain / "transforms.json").write_text(json.dumps({"frames": []}))

@@ -14,7 +14,7 @@ import tyro
 from sugar2d_method.cli.common import run_cli
 from sugar2d_method.eval.dtu import evaluate_dtu
 from sugar2d_method.eval.mesh_metrics import MeshMetrics
-from sugar2d_method.eval.object_crop import Flatness, ObjectRegion, compare_in_region, ground_flatness
+from sugar2d_method.eval.object_crop import Flatness, ObjectRegion, compare_in_region, ground_flatness, pixel_footprint
 from sugar2d_method.eval.oracle import load_transforms, oracle
 from sugar2d_method.mesh.tsdf import TSDFConfig
 
@@ -100,7 +100,7 @@ def read_mesh(path: Path, what: str) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
 
 
-def table(m: MeshMetrics, flat: Optional[Flatness] = None) -> str:
+def table(m: MeshMetrics, flat: Optional[Flatness] = None, pixel: Optional[float] = None) -> str:
     rows = [("accuracy (pred->gt)", m.accuracy, m.accuracy_rel), ("completeness (gt->pred)", m.completeness, m.completeness_rel),
             ("Chamfer", m.chamfer, m.chamfer_rel)]
     lines = [f"{'metric':<26}{'absolute':>12}{'/ diagonal':>12}"]
@@ -109,7 +109,10 @@ def table(m: MeshMetrics, flat: Optional[Flatness] = None) -> str:
               f"{'precision @0.5% / @1%':<26}{m.precision_0_5:>12.4f}{m.precision_1:>12.4f}",
               f"{'recall @0.5% / @1%':<26}{m.recall_0_5:>12.4f}{m.recall_1:>12.4f}",
               f"{'normal consistency':<26}{m.normal_consistency:>12.4f}",
-              f"{'GT bbox diagonal':<26}{m.diagonal:>12.6f}"]
+              f"{'GT bbox diagonal':<26}{m.diagonal:>12.6f}",
+              f"{'signed offset (median)':<26}{m.signed_offset_median:>12.6f}{m.signed_offset_median_rel:>12.6f}"
+              + (f"  ({m.signed_offset_median / pixel:+.2f} px at the object)" if pixel else ""),
+              f"{'samples inside the GT':<26}{m.inside_fraction:>12.4f}"]
     if flat is not None:
         lines.append(f"{'ground height rms (ring)':<26}{flat.rms:>12.6f}{flat.rms_rel:>12.6f}  ({flat.samples} samples)")
     return "\n".join(lines)
@@ -141,7 +144,10 @@ def entrypoint() -> None:
                     raise ValueError(f"--scene: {cmd.scene}/transforms.json records no ground and object box (sugar2d-synth --background plane)")
             m, flat = compare_in_region(gt_v, gt_f, pr_v, pr_f, region, samples=cmd.samples, seed=cmd.seed)
             extra = flat.as_dict() if flat is not None else {}
-            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat), cmd.json)
+            pixel = pixel_footprint(load_transforms(cmd.scene), region) if region is not None else None
+            if pixel:
+                extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
+            report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)
         elif isinstance(cmd, DTUCmd):
             r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
             text = f"scan {cmd.scan}: accuracy {r.accuracy:.3f} mm, completeness {r.completeness:.3f} mm, Chamfer {r.chamfer:.3f} mm"

@@ -46,6 +46,19 @@ class ObjectRegion:
         return cls(lo, hi, float(synth["ground"]["y"]))
 
 
+def pixel_footprint(meta: dict, region: ObjectRegion) -> float:
+    """The size of one image pixel at the object's distance: the median over the views of the camera's
+    distance to the object's box centre divided by its focal length (pixels)."""
+    from .oracle import frame_camera
+
+    centre = (region.box_min + region.box_max) / 2
+    sizes = []
+    for frame in meta["frames"]:
+        K, c2w = frame_camera(meta, frame)
+        sizes.append(np.linalg.norm(c2w[:3, 3] - centre) / K[0, 0])
+    return float(np.median(sizes))
+
+
 def crop_object(vertices: np.ndarray, faces: np.ndarray, region: ObjectRegion) -> np.ndarray:
     """The faces [F',3] of the mesh inside the object's crop (see the module docstring)."""
     margin = BOX_MARGIN * region.diagonal
