@@ -38,8 +38,9 @@ def tables(results: List[dict], methods: Sequence[str], scenes: Sequence[str]) -
                   "| method | " + " | ".join(group) + " | mean | mean train s |", "|---|" + "---|" * (len(group) + 2)]
         for m in methods:
             ch = [by.get((s, m), {}).get("chamfer") for s in group]
+            cells = ["failed" if by.get((s, m), {}).get("status") == "failed" else _fmt(c) for s, c in zip(group, ch)]
             ts = [by.get((s, m), {}).get("train_seconds") for s in group]
-            lines.append(f"| {m} | " + " | ".join(_fmt(c) for c in ch) + f" | {_fmt(_mean(ch))} | {_fmt(_mean(ts), 4)} |")
+            lines.append(f"| {m} | " + " | ".join(cells) + f" | {_fmt(_mean(ch))} | {_fmt(_mean(ts), 4)} |")
         lines.append("")
     lines += ["### Every figure", "",
               "| scene | method | Chamfer | F@1% | F@0.5% | NC | PSNR | SSIM | LPIPS | Gaussians | train s | export s |",
@@ -48,6 +49,10 @@ def tables(results: List[dict], methods: Sequence[str], scenes: Sequence[str]) -
         for m in methods:
             r = by.get((s, m))
             if r is None:
+                continue
+            if r.get("status") == "failed":
+                error = str(r.get("error", "")).replace("|", "/")
+                lines.append(f"| {s} | {m} | failed: {error} |" + " |" * 10)
                 continue
             lines.append(
                 f"| {s} | {m} | {_fmt(r.get('chamfer'))} | {_fmt(r.get('fscore_1'), 3)} | {_fmt(r.get('fscore_0_5'), 3)} | "

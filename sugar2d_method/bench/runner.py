@@ -182,6 +182,4 @@ def run_one(scene: Path, method: str, settings: BenchSettings) -> dict:
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     os.replace(tmp, result_path)
-    print(f"[bench] {scene.name} / {method}: {json.dumps({k: result.get(k) for k in ('chamfer', 'psnr', 'train_seconds')})}",
-          file=sys.stderr, flush=True)
     return result

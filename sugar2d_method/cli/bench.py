@@ -1,6 +1,7 @@
 """`sugar2d-bench --scenes A B --methods sugar2d sugar2d-2dgs ... --output OUT` (or `--suite
 configs/bench/NAME.yaml [--root DIR]`): train, export, evaluate and report every method on every scene
-(see sugar2d_method/bench/runner.py and bench/suite.py)."""
+(see sugar2d_method/bench/runner.py and bench/suite.py), here or on a Ray / SLURM cluster
+(`--launcher`, bench/launch.py)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import List, Optional
 
 import tyro
 
+from sugar2d_method.bench.launch import LaunchSettings
 from sugar2d_method.cli.common import run_cli
 
 
@@ -35,6 +37,7 @@ class BenchArgs:
     extra_args: str = ""  # appended to every ns-train call (one string, split like a shell: "--a 1 --b 2")
     dataparser_args: str = ""  # after the dataparser subcommand of every ns-train call (e.g. "--eval-mode all")
     normals: bool = True  # render the normal-map comparison
+    launch: tyro.conf.OmitArgPrefixes[LaunchSettings] = field(default_factory=LaunchSettings)  # where the units run: --launcher local|ray|slurm, --ray-address, --slurm-partition, ...
 
 
 def parse_args(argv: Optional[List[str]] = None) -> BenchArgs:
@@ -50,10 +53,11 @@ def parse_args(argv: Optional[List[str]] = None) -> BenchArgs:
     known, _ = pre.parse_known_args(argv)
     if known.suite is None:
         return tyro.cli(BenchArgs, args=argv)
-    settable = [f.name for f in dataclasses.fields(BenchArgs) if f.name not in ("suite", "root", "scenes")]
-    suite = read_suite(known.suite, settable)
+    launch = [f.name for f in dataclasses.fields(LaunchSettings)]  # a suite sets these flat, as the flags are
+    settable = [f.name for f in dataclasses.fields(BenchArgs) if f.name not in ("suite", "root", "scenes", "launch")]
+    suite = read_suite(known.suite, settable + launch)
     base = BenchArgs(suite=known.suite)
-    apply_overrides(base, suite.settings, str(known.suite))
+    apply_overrides(base, {f"launch.{k}" if k in launch else k: v for k, v in suite.settings.items()}, str(known.suite))
     a = tyro.cli(BenchArgs, args=argv, default=base)
     if not a.scenes:
         a.scenes = prepare_scenes(suite, a.root or suite.root)
@@ -63,7 +67,8 @@ def parse_args(argv: Optional[List[str]] = None) -> BenchArgs:
 def entrypoint() -> None:
     def main() -> None:
         from sugar2d_method.bench.report import render_normals, write_report
-        from sugar2d_method.bench.runner import BenchSettings, run_one, scene_kind
+        from sugar2d_method.bench.launch import run_sweep
+        from sugar2d_method.bench.runner import BenchSettings, scene_kind
 
         a = parse_args()
         if not a.scenes:
@@ -77,21 +82,21 @@ def entrypoint() -> None:
         settings = BenchSettings(a.output, a.max_num_iterations, a.refine_iterations, a.res_scale, a.dtu_root,
                                  a.prior_model, shlex.split(a.extra_args), a.refine_target_faces,
                                  shlex.split(a.dataparser_args))
-        results, normals = [], {}
-        for scene in a.scenes:
-            for method in a.methods:
-                r = run_one(scene, method, settings)
-                results.append(r)
-                if a.normals:
+        units = [(scene, method) for scene in a.scenes for method in a.methods]
+        results, normals = run_sweep(units, settings, a.launch), {}
+        if a.normals:
+            for r in results:
+                if r.get("status") != "failed":
                     image = render_normals(Path(r["config"]))
                     if image is not None:
-                        normals.setdefault(scene.name, {})[method] = image
+                        normals.setdefault(r["scene"], {})[r["method"]] = image
         header = (f"{time.strftime('%Y-%m-%d')}, {platform.node()} ({platform.processor() or platform.machine()}), "
                   f"iterations {a.max_num_iterations or 'method default'}, refinement {a.refine_iterations or 'default'}"
                   f"{f' on {a.refine_target_faces} faces' if a.refine_target_faces else ''}, "
                   f"resolution scale {a.res_scale}.")
         path = write_report(results, a.methods, [s.name for s in a.scenes], a.output, header, normals)
-        print(f"wrote {path}")
+        failed = [f"{r['scene']}/{r['method']}" for r in results if r.get("status") == "failed"]
+        print(f"wrote {path}" + (f"; {len(failed)} unit(s) failed: {', '.join(failed)}" if failed else ""))
 
     run_cli("sugar2d-bench", main)
 
