@@ -8,6 +8,7 @@ OpenCV; 2DGS's integer centres with cx = (W-1)/2 are the same thing). Outputs ar
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass
 from typing import Optional
 
@@ -20,6 +21,7 @@ from .reference.surfel_math import LOWPASS_MODES
 
 BACKENDS = ("auto", "torch", "cuda", "host")
 _warned_auto = False
+_cuda_failed: Optional[str] = None  # set when a CUDA kernel could not launch on this card (backend="auto")
 
 
 @dataclass
@@ -48,11 +50,55 @@ class GaussianRender:
     radii: Tensor  # [N]
 
 
+def _on_host(host: TileFn, device: torch.device) -> TileFn:
+    """`host` (a CPU tile rasterizer) for tensors on `device`: inputs copied to the CPU, outputs back
+    (autograd follows the copies)."""
+
+    def tiles(*args, **kwargs):
+        moved = [a.cpu() if isinstance(a, Tensor) else a for a in args]
+        return tuple(o.to(device) for o in host(*moved, **kwargs))
+
+    return tiles
+
+
+def _host_fallback(device: torch.device) -> TileFn:
+    from . import compiled
+    from .build import BuildError
+
+    try:
+        return _on_host(compiled.tile_rasterizer("host"), device)
+    except BuildError:
+        return reference.rasterize_tiles
+
+
+def _cuda_with_fallback(cuda: TileFn) -> TileFn:
+    """backend="auto" on a GPU: the CUDA kernels until one fails to launch on this card (no kernel
+    image for its architecture, ...); then, with one warning naming the card and the fix, the host
+    build (the reference if that does not build either) for the rest of the process."""
+    from . import compiled
+
+    def tiles(center: Tensor, *args, **kwargs):
+        global _cuda_failed
+        if _cuda_failed is None:
+            try:
+                return cuda(center, *args, **kwargs)
+            except compiled.KernelLaunchError as exc:
+                import warnings
+
+                warnings.warn(f"{exc}; backend='auto' continues with the host build (slow)")
+                _cuda_failed = str(exc)
+        return _host_fallback(center.device)(center, *args, **kwargs)
+
+    return tiles
+
+
 def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
     """The tile rasterizer for `backend`: "torch" (reference), "cuda" (kernels; float32 tensors on a
     GPU), "host" (the kernels' math compiled for the CPU), "auto" = "cuda" for float32 GPU tensors,
     "host" for CPU tensors, each compiled on first use, else (or if that build fails, with one
-    warning) "torch". The compiled backends take at most 13 colour channels."""
+    warning) "torch"; a CUDA kernel that cannot launch on the card makes "auto" continue on the host
+    build (`_cuda_with_fallback`), while an explicit "cuda" raises `KernelLaunchError`. The
+    compiled backends take at most 13 colour channels."""
     global _warned_auto
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
@@ -67,8 +113,10 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
             choice = "host"
         else:
             return reference.rasterize_tiles
+        if choice == "cuda" and _cuda_failed is not None:
+            return _host_fallback(means.device)
         try:
-            return compiled.tile_rasterizer(choice)
+            tiles = compiled.tile_rasterizer(choice)
         except BuildError as exc:
             if not _warned_auto:
                 import warnings
@@ -76,6 +124,7 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
                 warnings.warn(f"{exc}; using the PyTorch reference backend")
                 _warned_auto = True
             return reference.rasterize_tiles
+        return _cuda_with_fallback(tiles) if choice == "cuda" else tiles
     if backend == "torch":
         return reference.rasterize_tiles
     if backend == "cuda":
@@ -96,8 +145,17 @@ def _tile_fn(backend: str, means: Tensor, channels: int, layer_tolerance: float)
     return functools.partial(tiles, layer_tolerance=layer_tolerance) if layer_tolerance > 0 else tiles
 
 
-def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device) -> None:
-    """Raise ValueError naming `name` unless `t` has `shape` (None = any size), dtype, device, finite values."""
+def value_checks(check_inputs: Optional[bool]) -> bool:
+    """Whether the argument values are checked: `check_inputs`, or when None the SUGAR2D_DEBUG=1
+    environment variable. Value checks (finite, ranges) read the tensors back to the host, one
+    device synchronisation each on a GPU; shape, dtype and device checks are free and always run."""
+    return bool(check_inputs) if check_inputs is not None else os.environ.get("SUGAR2D_DEBUG") == "1"
+
+
+def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device: torch.device,
+                  values: bool = False) -> None:
+    """Raise ValueError naming `name` unless `t` has `shape` (None = any size), dtype, device and,
+    with `values`, finite values."""
     if not isinstance(t, Tensor):
         raise ValueError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
     if t.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, t.shape)):
@@ -107,15 +165,15 @@ def _check_tensor(name: str, t: Tensor, shape: tuple, dtype: torch.dtype, device
         raise ValueError(f"{name}: expected dtype {dtype} (same as means), got {t.dtype}")
     if t.device != device:
         raise ValueError(f"{name}: expected device {device} (same as means), got {t.device}")
-    if not torch.isfinite(t).all():
+    if values and not torch.isfinite(t).all():
         raise ValueError(f"{name}: contains NaN or Inf")
 
 
 def _check_camera(viewmat: Tensor, K: Tensor, width: int, height: int, near: float, far: float,
-                  dtype: torch.dtype, device: torch.device) -> None:
-    _check_tensor("viewmat", viewmat, (4, 4), dtype, device)
-    _check_tensor("K", K, (3, 3), dtype, device)
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
+                  dtype: torch.dtype, device: torch.device, values: bool) -> None:
+    _check_tensor("viewmat", viewmat, (4, 4), dtype, device, values)
+    _check_tensor("K", K, (3, 3), dtype, device, values)
+    if values and (K[0, 0] <= 0 or K[1, 1] <= 0):
         raise ValueError(f"K: focal lengths must be positive, got fx={float(K[0, 0])}, fy={float(K[1, 1])}")
     for name, v in (("width", width), ("height", height)):
         if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
@@ -124,41 +182,43 @@ def _check_camera(viewmat: Tensor, K: Tensor, width: int, height: int, near: flo
         raise ValueError(f"near/far: expected 0 < near < far, got near={near}, far={far}")
 
 
-def _check_splats(means: Tensor, opacities: Tensor, colors: Tensor, sh_degree: Optional[int]) -> int:
+def _check_splats(means: Tensor, opacities: Tensor, colors: Tensor, sh_degree: Optional[int], values: bool) -> int:
     """Check the common splat arguments; return the number of colour channels."""
     if not isinstance(means, Tensor) or means.dim() != 2 or means.shape[1] != 3:
         raise ValueError(f"means: expected shape [N,3], got {list(means.shape) if isinstance(means, Tensor) else type(means).__name__}")
     if means.dtype not in (torch.float32, torch.float64):
         raise ValueError(f"means: expected dtype float32 or float64, got {means.dtype}")
     n, dtype, device = means.shape[0], means.dtype, means.device
-    _check_tensor("means", means, (n, 3), dtype, device)
-    _check_tensor("opacities", opacities, (n,), dtype, device)
-    if (opacities < 0).any() or (opacities > 1).any():
+    _check_tensor("means", means, (n, 3), dtype, device, values)
+    _check_tensor("opacities", opacities, (n,), dtype, device, values)
+    if values and ((opacities < 0).any() or (opacities > 1).any()):
         raise ValueError("opacities: expected values in [0, 1] (after the sigmoid)")
     if sh_degree is None:
-        _check_tensor("colors", colors, (n, None), dtype, device)
+        _check_tensor("colors", colors, (n, None), dtype, device, values)
         return colors.shape[1]
     if not isinstance(sh_degree, int) or not 0 <= sh_degree <= 3:
         raise ValueError(f"sh_degree: expected None or an int in 0..3, got {sh_degree!r}")
-    _check_tensor("colors", colors, (n, None, 3), dtype, device)
+    _check_tensor("colors", colors, (n, None, 3), dtype, device, values)
     if colors.shape[1] < (sh_degree + 1) ** 2:
         raise ValueError(f"colors: sh_degree={sh_degree} needs at least {(sh_degree + 1) ** 2} SH coefficients, got {colors.shape[1]}")
     return 3
 
 
-def _check_rotation_scale(quats: Tensor, scales: Tensor, n_scales: int, n: int, dtype: torch.dtype, device: torch.device) -> None:
-    _check_tensor("quats", quats, (n, 4), dtype, device)
-    if (quats.norm(dim=1) == 0).any():
+def _check_rotation_scale(quats: Tensor, scales: Tensor, n_scales: int, n: int, dtype: torch.dtype, device: torch.device,
+                          values: bool) -> None:
+    _check_tensor("quats", quats, (n, 4), dtype, device, values)
+    if values and (quats.norm(dim=1) == 0).any():
         raise ValueError("quats: contains a zero quaternion")
-    _check_tensor("scales", scales, (n, n_scales), dtype, device)
-    if (scales <= 0).any():
+    _check_tensor("scales", scales, (n, n_scales), dtype, device, values)
+    if values and (scales <= 0).any():
         raise ValueError("scales: expected positive values (after the exp)")
 
 
-def _background(background: Optional[Tensor], channels: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+def _background(background: Optional[Tensor], channels: int, dtype: torch.dtype, device: torch.device,
+                values: bool) -> Tensor:
     if background is None:
         return torch.zeros(channels, dtype=dtype, device=device)
-    _check_tensor("background", background, (channels,), dtype, device)
+    _check_tensor("background", background, (channels,), dtype, device, values)
     return background
 
 
@@ -179,6 +239,7 @@ def rasterize_surfels(
     backend: str = "auto",
     lowpass: str = "2dgs",
     layer_tolerance: float = 0.0,
+    check_inputs: Optional[bool] = None,
 ) -> SurfelRender:
     """Render 2D Gaussian surfels (2DGS) from one camera.
 
@@ -193,14 +254,17 @@ def rasterize_surfels(
     z-buffer (`reference.composite.composite_layered`): surfels within a relative depth of
     `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (every
     backend; 0 = 2DGS's front-to-back compositing).
+    `check_inputs`: also check the values (finite, opacities in [0,1], positive scales and focal
+    lengths, non-zero quaternions); None = only when SUGAR2D_DEBUG=1 (each check syncs a GPU).
     """
     if lowpass not in LOWPASS_MODES:
         raise ValueError(f"lowpass: expected one of {LOWPASS_MODES}, got {lowpass!r}")
-    channels = _check_splats(means, opacities, colors, sh_degree)
+    values = value_checks(check_inputs)
+    channels = _check_splats(means, opacities, colors, sh_degree, values)
     n, dtype, device = means.shape[0], means.dtype, means.device
-    _check_rotation_scale(quats, scales, 2, n, dtype, device)
-    _check_camera(viewmat, K, width, height, near, far, dtype, device)
-    bg = _background(background, channels, dtype, device)
+    _check_rotation_scale(quats, scales, 2, n, dtype, device, values)
+    _check_camera(viewmat, K, width, height, near, far, dtype, device, values)
+    bg = _background(background, channels, dtype, device, values)
     tiles = _tile_fn(backend, means, channels, layer_tolerance)
     out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg,
                                    near, far, tiles, lowpass)
@@ -226,6 +290,7 @@ def rasterize_gaussians(
     backend: str = "auto",
     antialiased: bool = False,
     layer_tolerance: float = 0.0,
+    check_inputs: Optional[bool] = None,
 ) -> GaussianRender:
     """Render 3D Gaussians (EWA splatting as 3DGS) from one camera.
 
@@ -233,22 +298,23 @@ def rasterize_gaussians(
     quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3);
     `antialiased` scales each opacity by sqrt(det Σ / det(Σ + eps2d I)) (Mip-Splatting, gsplat's
     "antialiased" mode), so the dilation does not widen thin or sub-pixel Gaussians.
-    `layer_tolerance`: as `rasterize_surfels` (the depth is the Gaussian's centre depth).
+    `layer_tolerance`, `check_inputs`: as `rasterize_surfels` (the depth is the Gaussian's centre depth).
     """
-    channels = _check_splats(means, opacities, colors, sh_degree)
+    values = value_checks(check_inputs)
+    channels = _check_splats(means, opacities, colors, sh_degree, values)
     n, dtype, device = means.shape[0], means.dtype, means.device
     if covars is None:
         if quats is None or scales is None:
             raise ValueError("quats/scales: required unless covars is given")
-        _check_rotation_scale(quats, scales, 3, n, dtype, device)
+        _check_rotation_scale(quats, scales, 3, n, dtype, device, values)
     else:
         if quats is not None or scales is not None:
             raise ValueError("covars: give either covars or quats+scales, not both")
-        _check_tensor("covars", covars, (n, 3, 3), dtype, device)
+        _check_tensor("covars", covars, (n, 3, 3), dtype, device, values)
     if eps2d < 0:
         raise ValueError(f"eps2d: expected >= 0, got {eps2d}")
-    _check_camera(viewmat, K, width, height, near, far, dtype, device)
-    bg = _background(background, channels, dtype, device)
+    _check_camera(viewmat, K, width, height, near, far, dtype, device, values)
+    bg = _background(background, channels, dtype, device, values)
     tiles = _tile_fn(backend, means, channels, layer_tolerance)
     out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
                                      width, height, bg, near, far, eps2d, tiles, antialiased)

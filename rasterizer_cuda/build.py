@@ -8,9 +8,13 @@ Both are compiled on first use with `torch.utils.cpp_extension.load` into torch'
 (`$TORCH_EXTENSIONS_DIR`, default ~/.cache/torch_extensions) and reused while the sources and flags
 are unchanged. `python -m rasterizer_cuda.build [--host] [--cuda]` builds them ahead of time (CI does).
 
-`TORCH_CUDA_ARCH_LIST` is respected; unset, it is the local GPU's compute capability, or, without a
-GPU, "8.0;8.6;8.9;9.0". `CUDA_HOME` unset: found from `nvcc` on PATH, following a wrapper script to
-the toolkit that holds `lib64/libcudart.so` (torch would otherwise take the wrapper's parent folder).
+`TORCH_CUDA_ARCH_LIST` is respected. Unset, the list is every visible GPU's compute capability
+(all devices, not only the current one), or without a GPU 7.5;8.0;8.6;8.9;9.0 (T4 to H100); each
+capability newer than the installed nvcc supports is clamped to the newest it does, and the newest
+entry also gets `+PTX`, so a card the list does not name (e.g. Blackwell under an older list) runs
+the PTX through the driver's JIT instead of failing with "no kernel image". `CUDA_HOME` unset: found
+from `nvcc` on PATH, following a wrapper script to the toolkit that holds `lib64/libcudart.so`
+(torch would otherwise take the wrapper's parent folder).
 """
 
 from __future__ import annotations
@@ -23,12 +27,13 @@ import sys
 import time
 from pathlib import Path
 from types import ModuleType
-from typing import Dict, Optional
+from typing import Dict, Iterable, List, Optional, Tuple
 
 CSRC = Path(__file__).resolve().parent / "csrc"
-DEFAULT_ARCHS = "8.0;8.6;8.9;9.0"
+NO_GPU_ARCHS = ((7, 5), (8, 0), (8, 6), (8, 9), (9, 0))  # T4, A100, RTX 30xx/A10, L4/RTX 40xx, H100
 NAMES = {"cuda": "sugar2d_rasterizer_cuda", "host": "sugar2d_rasterizer_host"}
 _loaded: Dict[str, ModuleType] = {}
+built_archs: Dict[str, str] = {}  # kind -> the TORCH_CUDA_ARCH_LIST it was built with
 
 
 class BuildError(RuntimeError):
@@ -58,15 +63,42 @@ def find_cuda_home() -> Optional[Path]:
     return None
 
 
-def _arch_list() -> str:
-    if os.environ.get("TORCH_CUDA_ARCH_LIST"):
-        return os.environ["TORCH_CUDA_ARCH_LIST"]
+def nvcc_archs(home: Path) -> List[Tuple[int, int]]:
+    """The virtual architectures the toolkit's nvcc compiles for (`nvcc --list-gpu-arch`), [] if unknown."""
+    import subprocess
+
+    try:
+        out = subprocess.run([str(home / "bin" / "nvcc"), "--list-gpu-arch"], capture_output=True, text=True,
+                             timeout=60).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return sorted({(int(m[:-1]), int(m[-1])) for m in re.findall(r"compute_(\d+)", out)})
+
+
+def arch_list(capabilities: Iterable[Tuple[int, int]], supported: List[Tuple[int, int]]) -> str:
+    """TORCH_CUDA_ARCH_LIST for `capabilities`, each clamped to the newest of `supported` (when known),
+    the newest with +PTX."""
+    caps = sorted(set(capabilities))
+    if supported:
+        caps = sorted({c if c <= supported[-1] else supported[-1] for c in caps if c >= supported[0]} or {supported[-1]})
+    names = [f"{major}.{minor}" for major, minor in caps]
+    names[-1] += "+PTX"
+    return ";".join(names)
+
+
+def visible_capabilities() -> List[Tuple[int, int]]:
+    """Compute capabilities of every visible GPU ([] without one)."""
     import torch
 
-    if torch.cuda.is_available():
-        major, minor = torch.cuda.get_device_capability()
-        return f"{major}.{minor}"
-    return DEFAULT_ARCHS
+    if not torch.cuda.is_available():
+        return []
+    return [tuple(torch.cuda.get_device_capability(i)) for i in range(torch.cuda.device_count())]
+
+
+def _arch_list(home: Path) -> str:
+    if os.environ.get("TORCH_CUDA_ARCH_LIST"):
+        return os.environ["TORCH_CUDA_ARCH_LIST"]
+    return arch_list(visible_capabilities() or NO_GPU_ARCHS, nvcc_archs(home))
 
 
 def load(kind: str, verbose: bool = False) -> ModuleType:
@@ -81,7 +113,7 @@ def load(kind: str, verbose: bool = False) -> ModuleType:
         if home is None:
             raise BuildError("rasterizer_cuda: no CUDA toolkit found (nvcc not on PATH and CUDA_HOME unset)")
         os.environ["CUDA_HOME"] = str(home)
-        os.environ["TORCH_CUDA_ARCH_LIST"] = _arch_list()
+        os.environ["TORCH_CUDA_ARCH_LIST"] = built_archs[kind] = _arch_list(home)
     from torch.utils import cpp_extension
 
     if kind == "cuda":

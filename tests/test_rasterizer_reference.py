@@ -465,7 +465,23 @@ def test_bad_input_raises_named_value_error(change, match):
     args = _good()
     args.update(change)
     with pytest.raises(ValueError, match=match):
-        rasterize_surfels(**args)
+        rasterize_surfels(**args, check_inputs=True)
+
+
+def test_value_checks_are_opt_in(monkeypatch):
+    # value checks read tensors back (a GPU sync each): off unless check_inputs=True or SUGAR2D_DEBUG=1;
+    # shape, dtype and device checks always run
+    args = {**_good(), "opacities": torch.full((2,), 1.5), "colors": torch.tensor([[0.1, float("nan"), 0.2], [0, 0, 0]])}
+    monkeypatch.delenv("SUGAR2D_DEBUG", raising=False)
+    out = rasterize_surfels(**args, backend="torch")
+    assert out.rgb.shape == (args["height"], args["width"], 3)
+    monkeypatch.setenv("SUGAR2D_DEBUG", "1")
+    with pytest.raises(ValueError, match="opacities: expected values"):
+        rasterize_surfels(**args, backend="torch")
+    assert rasterize_surfels(**args, backend="torch", check_inputs=False).alpha.shape[-1] == 1
+    monkeypatch.delenv("SUGAR2D_DEBUG")
+    with pytest.raises(ValueError, match="opacities: expected shape"):
+        rasterize_surfels(**{**args, "opacities": torch.full((3,), 0.5)}, backend="torch")
 
 
 def test_bad_input_other_arguments():
