@@ -22,7 +22,7 @@ from sugar2d_method.stage1.model import Sugar2DModelConfig
 from tests.helpers import look_at_c2w_gl
 
 W, H = 24, 18
-TOTAL = 300  # schedule length: densify every step from 5, opacity reset at 30, SH +1 every 10
+TOTAL = 300  # schedule length: densify every step from 5 (paper interval scaled), opacity reset at 30, SH +1 every 10
 
 
 def _cameras() -> Cameras:
@@ -36,7 +36,7 @@ def _model(seed: int = 0, metadata: Optional[dict] = None, **overrides):
     xyz = torch.randn(150, 3, generator=g) * 0.5
     rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
     cfg = Sugar2DModelConfig(**{"init_depth_samples": False, "init_normals": False, "lambda_normal_prior": 0.0,
-                                "dbscan": True, **overrides})
+                                "dbscan": True, "densify_window_views": False, **overrides})
     return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata=metadata or {},
                      seed_points=(xyz, rgb))
 
@@ -100,6 +100,13 @@ def test_training_reduces_the_loss_and_changes_the_surfel_count():
         p = model.gauss_params[name]
         assert opt.param_groups[0]["params"][0] is p
         assert opt.state[p]["exp_avg"].shape == p.shape
+
+
+def test_densification_window_is_one_pass_over_the_training_views():
+    model = _model(densify_window_views=True)  # the default: 3 training views
+    model.configure_schedule(TOTAL)
+    assert model.schedule.densify_interval == 3
+    assert _model().schedule.densify_interval == 100  # no run length yet: the paper's 30k schedule
 
 
 def test_resume_matches_an_uninterrupted_run(tmp_path):
