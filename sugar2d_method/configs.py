@@ -64,6 +64,7 @@ def sugar2d_base() -> Sugar2DTrainerConfig:
             "opacities": _adam(0.05),
             "scales": _adam(5e-3),
             "quats": _adam(1e-3),
+            "sky": _adam(1e-2),  # background_mode sky only (stage1/sky.py; not in the paper)
         },
     )
 

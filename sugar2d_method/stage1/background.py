@@ -27,8 +27,8 @@ def uses_random_background(mode: str, metadata: dict) -> bool:
     """Whether training draws a random background: "random", "fixed", or "auto" = random iff the
     dataset has masks (`metadata["has_masks"]`, set by the sugar2d datamanager): nerfstudio masks mark
     what is not the scene, so masked-out pixels become empty space instead of black scene content."""
-    if mode not in ("auto", "fixed", "random"):
-        raise ValueError(f"background_mode: expected 'auto', 'fixed' or 'random', got {mode!r}")
+    if mode not in ("auto", "fixed", "random", "sky"):
+        raise ValueError(f"background_mode: expected 'auto', 'fixed', 'random' or 'sky', got {mode!r}")
     return mode == "random" or (mode == "auto" and bool(metadata.get("has_masks", False)))
 
 

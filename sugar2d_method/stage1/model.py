@@ -35,6 +35,7 @@ from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfel
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
+from .sky import SkyBackground, ray_directions
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
 
@@ -70,7 +71,8 @@ class Sugar2DModelConfig(ModelConfig):
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
-    background_mode: Literal["auto", "fixed", "random"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "auto" = random iff the scene has masks, else fixed
+    background_mode: Literal["auto", "fixed", "random", "sky"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "sky" = a learned sky behind the surfels (stage1/sky.py, not in the paper); "auto" = random iff the scene has masks, else fixed
+    sky_sh_degree: int = 3  # SH degree of the learned sky (background_mode sky)
     surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # 2DGS Eq. 11 filter as is, or scaled by the surfel's footprint (rasterize_surfels lowpass)
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
@@ -133,6 +135,7 @@ class Sugar2DModel(Model):
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
         metadata = self.kwargs.get("metadata") or {}
         self.random_background = uses_random_background(self.config.background_mode, metadata)
+        self.sky = SkyBackground(self.config.sky_sh_degree) if self.config.background_mode == "sky" else None
         self.dbscan_active = dbscan_applies(self.config.dbscan, self.config.dbscan_with_masks, self.random_background,
                                             bool(metadata.get("has_masks", False)))
         if self.config.dbscan and not self.dbscan_active:
@@ -177,7 +180,10 @@ class Sugar2DModel(Model):
         return init
 
     def get_param_groups(self) -> Dict[str, List[nn.Parameter]]:
-        return {name: [self.gauss_params[name]] for name in PARAM_NAMES}
+        groups = {name: [self.gauss_params[name]] for name in PARAM_NAMES}
+        if self.sky is not None:
+            groups["sky"] = list(self.sky.parameters())
+        return groups
 
     @property
     def num_points(self) -> int:
@@ -283,16 +289,21 @@ class Sugar2DModel(Model):
         sh = torch.cat([p["features_dc"][:, None], p["features_rest"]], dim=1)
         background = (step_background(self.background, self.random_background, self.config.seed, self.step)
                       if self.training else self.background)
+        if self.sky is not None:
+            background = torch.zeros_like(self.background)
         out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
                                 sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
                                 background=background, near=self.config.near_plane, far=self.config.far_plane,
                                 lowpass=self.config.surfel_lowpass)
+        rgb = out.rgb
+        if self.sky is not None:
+            rgb = rgb + (1 - out.alpha) * self.sky(ray_directions(rot_c2w, K, width, height))
         r = self.config.depth_ratio
         surf_depth = (1 - r) * out.depth_expected + r * out.depth_median
         depth_normal = normal_from_depth(surf_depth, viewmat, K) * out.alpha.detach()
         self._last_rotation = rot_c2w.detach()
         outputs = {
-            "rgb": out.rgb.clamp(0, 1) if not self.training else out.rgb,
+            "rgb": rgb.clamp(0, 1) if not self.training else rgb,
             "accumulation": out.alpha,
             "depth": out.depth_median,
             "expected_depth": out.depth_expected,

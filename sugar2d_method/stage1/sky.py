@@ -1,0 +1,46 @@
+"""A learned sky: the colour behind the surfels as a smooth function of the world ray direction.
+
+A photo without a mask shows the sky or a far background behind the object. With 2DGS's fixed
+background colour every such pixel must be covered by surfels; nothing constrains their depth there
+(the monocular prior is meaningless on the sky and the far limit drops it), so they settle as a
+fringe of fragments near the scene and at the horizon, and the TSDF fuses them. `SkyBackground`
+gives those pixels a colour of their own: spherical harmonics (3DGS's basis and +0.5 offset) of the
+world ray direction, composited where the surfels leave transmittance,
+rgb = Σ wᵢ cᵢ + (1 − A) · sky(direction). Low-degree harmonics hold a sky gradient and a soft sun
+glow, not an object's texture, so the object and the ground keep being explained by surfels.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from rasterizer_cuda.reference.common import SH_C0, eval_sh
+
+
+def ray_directions(rot_c2w: Tensor, K: Tensor, width: int, height: int) -> Tensor:
+    """Unit world-frame directions [H,W,3] through the pixel centres of an OpenCV camera (rotation
+    camera-to-world [3,3], intrinsics K [3,3])."""
+    ys, xs = torch.meshgrid(torch.arange(height, dtype=K.dtype, device=K.device) + 0.5,
+                            torch.arange(width, dtype=K.dtype, device=K.device) + 0.5, indexing="ij")
+    cam = torch.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], torch.ones_like(xs)], dim=-1)
+    world = cam @ rot_c2w.T
+    return world / world.norm(dim=-1, keepdim=True)
+
+
+class SkyBackground(nn.Module):
+    """Sky colour [H,W,3] = max(SH(direction) + 0.5, 0), SH up to `sh_degree` (3 at most)."""
+
+    def __init__(self, sh_degree: int = 3, color: tuple = (0.5, 0.5, 0.5)) -> None:
+        super().__init__()
+        if not 0 <= sh_degree <= 3:
+            raise ValueError(f"sky_sh_degree: expected 0..3, got {sh_degree}")
+        self.sh_degree = sh_degree
+        coeffs = torch.zeros((sh_degree + 1) ** 2, 3)
+        coeffs[0] = (torch.as_tensor(color, dtype=torch.float32) - 0.5) / SH_C0
+        self.coeffs = nn.Parameter(coeffs)
+
+    def forward(self, directions: Tensor) -> Tensor:
+        flat = directions.reshape(-1, 3)
+        rgb = eval_sh(self.sh_degree, self.coeffs[None].expand(len(flat), -1, -1), flat) + 0.5
+        return rgb.clamp_min(0).reshape(directions.shape)
