@@ -52,8 +52,8 @@ def test_report_shows_a_failed_unit():
 
 def _sweep(out: Path, scenes, launcher: str, extra=(), env_threads: bool = True) -> subprocess.CompletedProcess:
     cmd = [str(Path(sys.executable).parent / "sugar2d-bench"), "--scenes", *map(str, scenes),
-           "--methods", *METHODS, "no-such-method", "--output", str(out), "--max-num-iterations", "4",
-           "--extra-args", "--machine.device-type cpu", "--no-normals", "--launcher", launcher,
+           "--methods", *METHODS, "no-such-method", "--output", str(out), "--max-num-iterations", "60",
+           "--extra-args=--machine.device-type cpu", "--no-normals", "--launcher", launcher,
            "--cpus-per-unit", "1", *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}  # same arithmetic on every launcher
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1200)

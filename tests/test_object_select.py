@@ -6,7 +6,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from sugar2d_method.mesh.object_select import CaptureGeometry, ObjectSelectConfig, ground_plane, select_object
+from sugar2d_method.mesh.object_select import CaptureGeometry, ObjectSelectConfig, ground_plane, resolve, select_object
 from sugar2d_method.synth.cameras import hemisphere_cameras
 
 
@@ -76,3 +76,34 @@ def test_bad_settings():
         select_object(_scene(), ObjectSelectConfig(radius=0.01), GEOMETRY, IDENTITY)
     mesh = _scene()
     assert select_object(mesh, ObjectSelectConfig(), GEOMETRY, IDENTITY) is mesh  # all off: untouched
+
+
+def _forward_rig(n: int = 12) -> np.ndarray:
+    """OpenCV cameras on a line, all looking down +z (a walk-through / forward-facing capture)."""
+    c2ws = np.repeat(np.eye(4)[None], n, axis=0)
+    c2ws[:, 0, 3] = np.linspace(-5.0, 5.0, n)
+    c2ws[:, 2, 3] = -6.0
+    return c2ws
+
+
+def test_object_only_auto_keeps_the_object_of_an_object_capture():
+    assert GEOMETRY.object_capture and GEOMETRY.converging == 1.0
+    out = select_object(_scene(), ObjectSelectConfig(object_only="auto"), GEOMETRY, IDENTITY, components=2)
+    assert _sphere_only(out)  # ground and far blob gone
+    cfg, note = resolve(ObjectSelectConfig(object_only="auto"), GEOMETRY)
+    assert cfg.radius == 1.0 and cfg.remove_ground and cfg.object_only == "off" and "object only" in note
+    # an explicit radius is kept, "on" does the same without the test
+    assert resolve(ObjectSelectConfig(object_only="on", radius=0.5), GEOMETRY)[0].radius == 0.5
+
+
+def test_object_only_auto_leaves_other_captures_whole():
+    forward = CaptureGeometry.from_cameras(_forward_rig())
+    assert not forward.object_capture
+    mesh = _scene(blob=False)
+    assert select_object(mesh, ObjectSelectConfig(object_only="auto"), forward, IDENTITY) is mesh
+    assert "not an object capture" in resolve(ObjectSelectConfig(object_only="auto"), forward)[1]
+    # off: untouched whatever the capture; on: cropped even here
+    assert select_object(mesh, ObjectSelectConfig(object_only="off"), GEOMETRY, IDENTITY) is mesh
+    assert resolve(ObjectSelectConfig(object_only="on"), forward)[0].remove_ground
+    with pytest.raises(ValueError, match="object_only expected auto, on or off"):
+        resolve(ObjectSelectConfig(object_only="maybe"), GEOMETRY)

@@ -54,6 +54,7 @@ def test_train_eval_and_resume(tmp_path):
     exported = run_ok([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
                     tmp_path / "export", "--format", "obj", "--extraction.depth", "expected"], tmp_path)
     assert "original frame" in exported.stdout
+    assert "object only (the cameras converge on a focus)" in exported.stdout  # the default for an object capture
     assert len(o3d.io.read_triangle_mesh(str(tmp_path / "export" / "mesh.obj")).triangles) > 100
     run_ok([BIN / "sugar2d-export", "mesh", "--load-config", run_dir / "config.yml", "--output-dir",
             tmp_path / "textured", "--texture", "--texture-size", "256", "--format", "glb"], tmp_path)

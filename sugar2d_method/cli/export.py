@@ -16,6 +16,7 @@ import tyro
 
 from sugar2d_method.cli.common import run_cli
 from sugar2d_method.mesh.extract import MeshExtractionConfig
+from sugar2d_method.mesh.object_select import ObjectSelectConfig
 
 
 @dataclass
@@ -26,7 +27,8 @@ class MeshExport:
     output_dir: Path  # where mesh.<format> goes
     frame: Literal["original", "normalized"] = "original"  # original = the data's world frame (undoes nerfstudio's transform)
     format: Literal["ply", "obj", "glb"] = "ply"  # glb: textured only (with --texture)
-    extraction: MeshExtractionConfig = field(default_factory=MeshExtractionConfig)
+    extraction: MeshExtractionConfig = field(default_factory=lambda: MeshExtractionConfig(
+        select=ObjectSelectConfig(object_only="auto")))  # object captures: the object only (--extraction.select.object-only off: the whole scene)
     texture: bool = False  # a UV atlas (xatlas) and a texture image instead of vertex colours (mesh/texture.py)
     texture_size: int = 2048  # texture width = height in pixels
     texture_source: Literal["photos", "gaussians"] = "photos"  # bake the training photos, or (stage 2) the bound Gaussians' colours
@@ -60,7 +62,12 @@ def export_mesh(cmd: MeshExport) -> Path:
     if cmd.format == "glb" and not cmd.texture:
         raise ValueError("--format glb: only for textured meshes (add --texture)")
     sel = cmd.extraction.select
-    if cmd.texture_source == "gaussians" and (sel.radius > 0 or sel.box is not None or sel.remove_ground or sel.target_faces > 0):
+    if cmd.texture_source == "gaussians" and sel.object_only == "auto":
+        import dataclasses
+
+        sel = cmd.extraction.select = dataclasses.replace(sel, object_only="off")  # its colours need every refined triangle
+    if cmd.texture_source == "gaussians" and (sel.radius > 0 or sel.box is not None or sel.remove_ground or sel.target_faces > 0
+                                              or sel.object_only == "on"):
         raise ValueError("--texture-source gaussians: the Gaussians belong to the refined mesh's triangles, so it is baked "
                          "as is (no --extraction.select.*; use --texture-source photos for a cropped or decimated mesh)")
     if cmd.texture and cmd.texture_size < 16:
@@ -72,12 +79,16 @@ def export_mesh(cmd: MeshExport) -> Path:
         raise ValueError("--texture-source gaussians: only a stage-2 run has Gaussians bound to its triangles")
     outputs = pipeline.datamanager.train_dataparser_outputs
     transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
+    from sugar2d_method.mesh.extract import opencv_c2ws
+    from sugar2d_method.mesh.object_select import CaptureGeometry, resolve, select_object
+
+    geometry = CaptureGeometry.from_cameras(opencv_c2ws(pipeline.datamanager.train_dataset.cameras))
+    note = resolve(sel, geometry)[1]
+    if note:
+        print(f"sugar2d-export: {note}")
     if refined:  # stage 2: its refined mesh, with only the object selection of --extraction.select
         from sugar2d_method.frames import to_original_frame
-        from sugar2d_method.mesh.extract import opencv_c2ws
-        from sugar2d_method.mesh.object_select import CaptureGeometry, select_object
 
-        geometry = CaptureGeometry.from_cameras(opencv_c2ws(pipeline.datamanager.train_dataset.cameras))
         mesh = select_object(pipeline.model.refined_mesh("normalized"), cmd.extraction.select, geometry,
                              lambda v: to_original_frame(v, transform, scale), cmd.extraction.components,
                              cmd.extraction.min_triangles)

@@ -95,7 +95,7 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
     mesh = keep_largest_components(fuse(views, settings), cfg.components, cfg.min_triangles)
     if len(mesh.triangles) == 0:
         raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
-    if geometry is None and (cfg.select.radius > 0 or cfg.select.remove_ground):
+    if geometry is None and (cfg.select.radius > 0 or cfg.select.remove_ground or cfg.select.object_only == "on"):
         raise ValueError("mesh selection: radius / remove_ground need the cameras' geometry")
     return select_object(mesh, cfg.select, geometry, to_data_frame, cfg.components, cfg.min_triangles)
 

@@ -1,7 +1,13 @@
 """Keep the object of an object capture: crop, ground removal and a face budget for the fused mesh.
 
 A capture without masks fuses everything the cameras saw: the ground the object stands on, the room
-or the horizon behind it. Applied after the largest-component clean-up, in this order:
+or the horizon behind it. `object_only` says whether the mesh is reduced to the object at the
+cameras' focus: "on" = `radius` (`OBJECT_RADIUS` when not set) and `remove_ground`; "auto" = "on"
+for an object capture, i.e. when at least `CONVERGING_FRACTION` of the cameras have the focus point
+within `FOCUS_CONE_DEG` of their optical axis (a walk-through or forward-facing capture is left
+whole); "off" = only the options given. `sugar2d-export mesh` uses "auto"; the stage-1 mesh a run
+writes for stage 2 (`--pipeline.model.mesh.select`) uses "off". Applied after the
+largest-component clean-up, in this order:
 - `radius` > 0: keep the triangles whose vertices all lie within `radius` × R of the cameras' focus
   point (the point nearest all optical axes; R = the smallest camera distance to it, 2DGS's
   bounded-scene radius), so the object at the focus stays and the far background goes;
@@ -18,8 +24,8 @@ then the largest connected component(s) again (`components`), and `target_faces`
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, Optional, Tuple
+from dataclasses import dataclass, replace
+from typing import Callable, Literal, Optional, Tuple
 
 import numpy as np
 import open3d as o3d
@@ -31,12 +37,16 @@ PLANE_TOLERANCE = 0.01  # RANSAC inlier distance, × R
 GROUND_BAND = 0.02  # what lies this close above the ground plane (× R) goes with it
 GROUND_MIN_FRACTION = 0.2  # a ground holds at least this fraction of the mesh's vertices
 GROUND_MAX_TILT_DEG = 25.0  # and its normal is within this angle of the cameras' up direction
+OBJECT_RADIUS = 1.0  # object_only's crop radius, × R: the object lies nearer the focus than the nearest camera
+FOCUS_CONE_DEG = 20.0  # an object capture's cameras have the focus within this angle of their axis
+CONVERGING_FRACTION = 0.8  # ... at least this fraction of them
 
 
 @dataclass
 class ObjectSelectConfig:
     """What of the fused mesh is kept (see sugar2d_method/mesh/object_select.py); all off by default."""
 
+    object_only: Literal["auto", "on", "off"] = "off"  # the object at the cameras' focus: radius (default 1) + ground removal; auto = for object captures
     radius: float = 0.0  # keep within radius × (smallest camera distance to the focus point) of the focus; 0 = off
     box: Optional[Tuple[float, float, float, float, float, float]] = None  # xmin ymin zmin xmax ymax zmax, data frame
     remove_ground: bool = False  # drop the dominant plane under the object (RANSAC) and what lies below it
@@ -48,6 +58,11 @@ class CaptureGeometry:
     focus: np.ndarray  # [3] the point nearest all optical axes (mesh frame)
     radius: float  # smallest camera distance to it
     up: np.ndarray  # [3] the world's up direction as the cameras see it (unit)
+    converging: float = 1.0  # fraction of the cameras with the focus within FOCUS_CONE_DEG of their axis
+
+    @property
+    def object_capture(self) -> bool:
+        return self.converging >= CONVERGING_FRACTION
 
     @classmethod
     def from_cameras(cls, c2ws: np.ndarray) -> "CaptureGeometry":
@@ -58,7 +73,27 @@ class CaptureGeometry:
         up = np.linalg.svd(c2ws[:, :3, 0])[2][-1]
         if up @ -c2ws[:, :3, 1].mean(0) < 0:
             up = -up
-        return cls(focus, float(np.linalg.norm(c2ws[:, :3, 3] - focus, axis=1).min()), up)
+        to_focus = focus - c2ws[:, :3, 3]
+        cos = (to_focus * c2ws[:, :3, 2]).sum(1) / np.maximum(np.linalg.norm(to_focus, axis=1), 1e-12)
+        converging = float((cos >= np.cos(np.radians(FOCUS_CONE_DEG))).mean())
+        return cls(focus, float(np.linalg.norm(c2ws[:, :3, 3] - focus, axis=1).min()), up, converging)
+
+
+def resolve(cfg: ObjectSelectConfig, geometry: Optional[CaptureGeometry]) -> Tuple[ObjectSelectConfig, str]:
+    """`cfg` with `object_only` turned into its radius and ground removal, and a note saying what it
+    did (empty when nothing is added)."""
+    if cfg.object_only not in ("auto", "on", "off"):
+        raise ValueError(f"object selection: object_only expected auto, on or off, got {cfg.object_only!r}")
+    if cfg.object_only == "off" or geometry is None:
+        return cfg, ""
+    if cfg.object_only == "auto" and not geometry.object_capture:
+        return replace(cfg, object_only="off"), (f"object_only auto: not an object capture ({100 * geometry.converging:.0f}% "
+                                                 f"of the cameras look at a common focus), the whole scene is kept")
+    radius = cfg.radius if cfg.radius > 0 else OBJECT_RADIUS
+    why = "the cameras converge on a focus" if cfg.object_only == "auto" else "asked"
+    return (replace(cfg, object_only="off", radius=radius, remove_ground=True),
+            f"object only ({why}): within {radius:g} × {geometry.radius:.3g} of the focus, ground removed "
+            "(--extraction.select.object-only off keeps the whole scene)")
 
 
 def _keep_vertices(mesh: o3d.geometry.TriangleMesh, keep: np.ndarray) -> o3d.geometry.TriangleMesh:
@@ -94,6 +129,7 @@ def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geom
                   min_triangles: int = 50) -> o3d.geometry.TriangleMesh:
     """`mesh` (in the cameras' frame) reduced as `cfg` says; `to_data_frame` maps its vertices to the
     data's frame (for `box`)."""
+    cfg, _ = resolve(cfg, geometry)
     if cfg.radius < 0 or cfg.target_faces < 0:
         raise ValueError(f"object selection: radius {cfg.radius} and target_faces {cfg.target_faces} must be >= 0")
     if cfg.box is not None and not np.all(np.asarray(cfg.box[:3]) < np.asarray(cfg.box[3:])):
