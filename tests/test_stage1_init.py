@@ -8,7 +8,7 @@ import torch
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
-from sugar2d_method.stage1.init import backproject, knn_scales, prior_init, quats_from_normals, sample_centre_pixels
+from sugar2d_method.stage1.init import LOCAL_RADIUS, backproject, knn_scales, prior_init, quats_from_normals, sample_centre_pixels
 from tests.helpers import look_at_c2w_gl
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -114,3 +114,34 @@ def test_knn_scales_are_the_mean_neighbour_distance():
     pts = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [10, 10, 10]])
     s = knn_scales(pts)
     assert s[0] == pytest.approx(1.0)  # 3 neighbours at distance 1
+
+
+def test_sfm_local_correction_puts_samples_on_the_sfm_surface():
+    # the prior says 2.0 everywhere; the true surface (where the SfM points are) tilts by ±5% across the
+    # image, the smooth kind of error a per-image scale cannot remove
+    view = _view(depth=2.0)
+    h, w = view.depth.shape
+    true_z = lambda cols: 2.0 * (1 + 0.1 * (cols + 0.5 - w / 2) / w)  # noqa: E731
+    rng = np.random.default_rng(3)
+    rows, cols = rng.integers(0, h, 400), rng.integers(0, w // 2, 400)  # SfM points on the left half only
+    pix = np.stack([cols + 0.5, rows + 0.5, np.ones(400)], -1)
+    sfm = ((pix @ np.linalg.inv(view.K).T) * true_z(cols)[:, None]) @ view.c2w[:3, :3].T + view.c2w[:3, 3]
+    fixed = prior_init([view], sfm, np.full((400, 3), 0.5), per_image=1000, max_points=75000, use_depth=True,
+                       use_normals=False, correction="sfm-local")
+    paper = prior_init([view], sfm, np.full((400, 3), 0.5), per_image=1000, max_points=75000, use_depth=True,
+                       use_normals=False)
+    for init, err_left in ((fixed, 0.004), (paper, None)):
+        cam = (init.means[400:] - view.c2w[:3, 3]) @ view.c2w[:3, :3]
+        u = cam[:, 0] / cam[:, 2] * view.K[0, 0] + view.K[0, 2] - 0.5
+        left = u < w / 2 - 8  # well inside the SfM half
+        rel = np.abs(cam[:, 2] / true_z(u) - 1)
+        if err_left is None:
+            assert rel[left].max() > 0.03  # the paper's samples keep the prior's error
+            np.testing.assert_allclose(cam[:, 2], 2.0, atol=1e-9)
+        else:
+            assert rel[left].max() < err_left
+            far_right = u > w / 2 + LOCAL_RADIUS * w + 2  # no SfM point near: the fitted scale stays
+            np.testing.assert_allclose(cam[far_right, 2], 2.0, atol=1e-9)
+    with pytest.raises(ValueError, match="init_depth_correction"):
+        prior_init([view], sfm, np.full((400, 3), 0.5), per_image=10, max_points=100, use_depth=True,
+                   use_normals=False, correction="mvs")

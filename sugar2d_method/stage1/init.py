@@ -11,6 +11,15 @@ mean of the prior normals of the views that see them (projection on a valid prio
 agrees within `VISIBLE_DEPTH_TOL`), so normal init works with or without depth samples (the paper's
 Table 2 adds them one at a time). The total is capped at min(max_points, per_image × N_images): all SfM
 points are kept (a random subset if they alone exceed the cap) and the depth samples fill the rest.
+
+A monocular prior is right up to a smooth, view-dependent error (a few % of the depth for real
+Metric3D maps, and the per-image scale fit removes only its mean), so each view's samples land off
+the surface by that much and the views together seed a layer several % of the depth thick, which a
+short run does not collapse (a textured ground comes out bumpy). With `correction="sfm-local"` (not
+in the paper) each sample's depth is multiplied by the median z_SfM / d_prior of the `LOCAL_K` SfM
+points that project nearest to it in that view (within `LOCAL_RADIUS` × the image width, agreeing
+within `LOCAL_AGREE` in log depth, i.e. seen by the view, at least 3 of them); samples with no such
+SfM neighbourhood keep the fitted scale, as textureless regions where SfM has no points must.
 """
 
 from __future__ import annotations
@@ -27,6 +36,9 @@ from sugar2d_method.data.datamanager import PriorView
 CENTRE_SIGMA = 0.25602546608510435  # solves (erf(1/(4σ√2)) / erf(1/(2σ√2)))² = 1/2
 MAX_DRAW_ROUNDS = 20
 VISIBLE_DEPTH_TOL = 0.05  # relative: an SfM point is seen by a view where the prior depth agrees this well
+LOCAL_K = 8  # sfm-local correction: SfM neighbours per sample
+LOCAL_RADIUS = 0.08  # ... within this fraction of the image width
+LOCAL_AGREE = 0.1  # ... that agree with the prior within this |log(z / d)| (seen by the view)
 
 
 @dataclass
@@ -70,6 +82,36 @@ def backproject(view: PriorView, rows: np.ndarray, cols: np.ndarray) -> tuple[np
     return world, normals
 
 
+def local_correction(view: PriorView, sfm_xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Per-sample depth factor [n] of the sfm-local correction (see the module docstring); 1 where a
+    sample has fewer than 3 agreeing SfM neighbours."""
+    from scipy.spatial import cKDTree
+
+    h, w = view.depth.shape
+    w2c = np.linalg.inv(view.c2w)
+    cam = sfm_xyz @ w2c[:3, :3].T + w2c[:3, 3]
+    cam = cam[cam[:, 2] > 1e-6]
+    pix = cam @ view.K.T
+    u, v = pix[:, 0] / pix[:, 2], pix[:, 1] / pix[:, 2]
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u, v, z = u[inside], v[inside], cam[inside, 2]
+    d = view.depth[v.astype(np.int64), u.astype(np.int64)]
+    ok = d > 0
+    log_ratio = np.log(z[ok] / d[ok])
+    agree = np.abs(log_ratio) < LOCAL_AGREE
+    factor = np.ones(len(rows))
+    if agree.sum() < 3:
+        return factor
+    tree = cKDTree(np.stack([u[ok][agree], v[ok][agree]], 1))
+    k = min(LOCAL_K, int(agree.sum()))
+    dist, idx = tree.query(np.stack([cols + 0.5, rows + 0.5], 1), k=k)
+    near = np.where(dist <= LOCAL_RADIUS * w, log_ratio[agree][idx], np.nan)
+    enough = np.isfinite(near).sum(1) >= 3
+    if enough.any():
+        factor[enough] = np.exp(np.nanmedian(near[enough], axis=1))
+    return factor
+
+
 def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
     """World normals [N,3] of points from the prior normals of the views that see them (mean of the
     unit normals, camera-facing in each view); NaN rows where no view sees a point."""
@@ -99,8 +141,12 @@ def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
 
 
 def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
-               max_points: int, use_depth: bool, use_normals: bool, seed: int = 0) -> InitPoints:
-    """The paper's initial point set (SfM + depth-prior samples), see the module docstring."""
+               max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
+               correction: str = "none") -> InitPoints:
+    """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
+    `correction` "none" (paper) or "sfm-local"."""
+    if correction not in ("none", "sfm-local"):
+        raise ValueError(f"init_depth_correction: expected 'none' or 'sfm-local', got {correction!r}")
     rng = np.random.default_rng(seed)
     sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
     sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
@@ -117,6 +163,9 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
             valid &= view.mask
         r, c = sample_centre_pixels(w, h, per_image, valid, rng)
         p, n = backproject(view, r, c)
+        if correction == "sfm-local" and len(sfm_xyz):
+            centre = view.c2w[:3, 3]
+            p = centre + (p - centre) * local_correction(view, sfm_xyz, r, c)[:, None]
         xyz.append(p)
         nrm.append(n)
         rgb.append(view.image[r, c].astype(np.float64))
