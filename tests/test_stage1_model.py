@@ -36,7 +36,7 @@ def _model(seed: int = 0, metadata: Optional[dict] = None, **overrides):
     xyz = torch.randn(150, 3, generator=g) * 0.5
     rgb = (torch.rand(150, 3, generator=g) * 255).to(torch.uint8)
     cfg = Sugar2DModelConfig(**{"init_depth_samples": False, "init_normals": False, "lambda_normal_prior": 0.0,
-                                "dbscan": True, "densify_window_views": False, **overrides})
+                                "dbscan": True, "densify_window": "scaled", **overrides})
     return cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=3, metadata=metadata or {},
                      seed_points=(xyz, rgb))
 
@@ -103,10 +103,15 @@ def test_training_reduces_the_loss_and_changes_the_surfel_count():
 
 
 def test_densification_window_is_one_pass_over_the_training_views():
-    model = _model(densify_window_views=True)  # the default: 3 training views
+    model = _model(densify_window="auto")  # the default on a scene without masks: 3 training views
     model.configure_schedule(TOTAL)
     assert model.schedule.densify_interval == 3
+    masked = _model(densify_window="auto", metadata={"has_masks": True})  # with masks: the scaled interval
+    masked.configure_schedule(TOTAL)
+    assert masked.schedule.densify_interval == 1
     assert _model().schedule.densify_interval == 100  # no run length yet: the paper's 30k schedule
+    with pytest.raises(ValueError, match="densify_window"):
+        _model(densify_window="sometimes")
 
 
 def test_resume_matches_an_uninterrupted_run(tmp_path):

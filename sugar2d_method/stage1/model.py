@@ -37,7 +37,7 @@ from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photo
 from .background import loss_target, step_background, training_target, uses_random_background
 from .sky import SkyBackground, ray_directions
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
-from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, scaled_schedule
+from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, densify_window, scaled_schedule
 
 PARAM_NAMES = ("means", "scales", "quats", "features_dc", "features_rest", "opacities")
 SH_C0 = 0.28209479177387814
@@ -67,7 +67,7 @@ class Sugar2DModelConfig(ModelConfig):
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
     dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
-    densify_window_views: bool = True  # not in the paper: a short run densifies at most once per pass over the training views (stage1/schedule.py); False = the interval scaled as every other step
+    densify_window: Literal["auto", "views", "scaled"] = "auto"  # densification interval of a short run: "scaled" as every step (paper proportions), "views" at least one pass over the training views (stage1/schedule.py, not in the paper); auto = views without masks, scaled with them
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
@@ -136,6 +136,7 @@ class Sugar2DModel(Model):
         self.register_buffer("background", torch.tensor(self.config.background_color, dtype=torch.float32))
         metadata = self.kwargs.get("metadata") or {}
         self.random_background = uses_random_background(self.config.background_mode, metadata)
+        self.densify_window = densify_window(self.config.densify_window, metadata)
         self.sky = SkyBackground(self.config.sky_sh_degree) if self.config.background_mode == "sky" else None
         self.dbscan_active = dbscan_applies(self.config.dbscan, self.config.dbscan_with_masks, self.random_background,
                                             bool(metadata.get("has_masks", False)))
@@ -194,7 +195,7 @@ class Sugar2DModel(Model):
     @property
     def schedule(self) -> RunSchedule:
         total = int(self.schedule_total) or PAPER_ITERATIONS
-        views = int(self.num_train_data) if self.config.densify_window_views else 0
+        views = int(self.num_train_data) if self.densify_window == "views" else 0
         return scaled_schedule(total, self.config.schedule, views)
 
     def configure_schedule(self, total: int) -> None:

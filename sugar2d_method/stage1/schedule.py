@@ -11,12 +11,19 @@ scan's 49–64 views. Scaled to a short run that window shrinks to a few views (
 iterations), the average is a handful of noisy samples from surfels that had no time to settle,
 and the ~150 densifications multiply the count on every textured or unconstrained region.
 `scaled_schedule(..., views=N)` therefore keeps the window at least one pass over the N training
-views, never longer than the paper's interval, so a 30k run is unchanged.
+views, never longer than the paper's interval, so a 30k run is unchanged. `densify_window` picks it:
+on an unmasked capture every pixel is scene, the sky and a textured ground included, and the
+scaled interval grew the bundled path-traced bunny to 407k surfels by step 498 of 1000 (5–10 s per
+step); with masks compositing a random background the surfels live on the object, and there the
+scaled interval measured better (bundled bunny, 1000 iterations: Chamfer 0.00522 with 77k surfels
+against 0.00715 with 37k; benchmarks/RESULTS.md). So "auto" is "views" without masks, "scaled"
+with them.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Mapping
 
 PAPER_ITERATIONS = 30000  # paper: 30k iterations of stage 1
 
@@ -50,6 +57,16 @@ class RunSchedule:
     distortion_from: int
     depth_normal_from: int
     dbscan_at: int
+
+
+def densify_window(mode: str, metadata: Mapping) -> str:
+    """"views" or "scaled" for `mode` ("auto", "views", "scaled"; see the module docstring), "auto"
+    deciding by `metadata["has_masks"]` (set by the sugar2d datamanager)."""
+    if mode not in ("auto", "views", "scaled"):
+        raise ValueError(f"densify_window: expected 'auto', 'views' or 'scaled', got {mode!r}")
+    if mode != "auto":
+        return mode
+    return "scaled" if metadata.get("has_masks", False) else "views"
 
 
 def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule(), views: int = 0) -> RunSchedule:
