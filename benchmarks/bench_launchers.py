@@ -31,7 +31,7 @@ def main() -> None:
     for name, seed in (("one", 0), ("two", 1)):
         folder = a.out / "scenes" / name
         if not (folder / "transforms.json").is_file():
-            write_scene(folder, SynthConfig(views=6, width=32, height=24, priors="degraded", sparse_points_per_view=40,
+            write_scene(folder, SynthConfig(views=10, width=32, height=24, priors="degraded", sparse_points_per_view=40,
                                             seed=seed))
         scenes.append(folder)
     bench = str(Path(sys.executable).parent / "sugar2d-bench")

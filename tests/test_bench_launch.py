@@ -75,7 +75,7 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
     pytest.importorskip("submitit")
     scenes = []
     for name, seed in (("one", 0), ("two", 1)):
-        write_scene(tmp_path / name, SynthConfig(views=6, width=32, height=24, priors="degraded",
+        write_scene(tmp_path / name, SynthConfig(views=10, width=32, height=24, priors="degraded",
                                                  sparse_points_per_view=40, seed=seed))
         scenes.append(tmp_path / name)
     local = _sweep(tmp_path / "local", scenes, "local")
