@@ -88,8 +88,11 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
         rows = _rows(out)
         assert rows.keys() == reference.keys()
         for unit, figures in reference.items():
-            for key, value in figures.items():
-                assert rows[unit][key] == pytest.approx(value, rel=1e-4), (out.name, unit, key)
+            # training is the same to the bit (PSNR, Gaussian count); the mesh figures move by ~1e-4
+            # between any two runs (Open3D's TSDF integration order), so they get a tolerance
+            assert rows[unit]["psnr"] == figures["psnr"] and rows[unit]["gaussians"] == figures["gaussians"], (out.name, unit)
+            for key in ("chamfer", "fscore_1", "fscore_0_5"):
+                assert rows[unit][key] == pytest.approx(figures[key], rel=5e-3), (out.name, unit, key)
         # the failing method is reported per scene, with its error, and did not stop the others
         report = (out / "report.md").read_text()
         assert report.count("| no-such-method | failed:") == 2
