@@ -25,7 +25,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import RING, ObjectRegion  # noqa: E402
 from sugar2d_method.eval.oracle import frame_camera, load_transforms  # noqa: E402
-from sugar2d_method.stage1.model import _view_matrices  # noqa: E402
 
 
 def box_blur(x: np.ndarray, valid: np.ndarray, k: int = 7) -> np.ndarray:
@@ -69,7 +68,6 @@ def main() -> None:
         gt = np.load(a.scene / synth["gt_depth_dir"] / f"{stem}.npy")
         camera = dataset.cameras[idx : idx + 1].to(pipeline.device)
         out = pipeline.model.get_outputs_for_camera(camera)
-        _, rot_c2w, _, _, _ = _view_matrices(camera)
         h, w = gt.shape
         ys, xs = np.mgrid[0:h, 0:w] + 0.5
         rays = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1)

@@ -81,6 +81,14 @@ def run_unit(scene: Path, method: str, settings: BenchSettings) -> dict:
     return result
 
 
+def _launcher_failure(settings: BenchSettings, unit: Unit, error: str) -> dict:
+    """The failed result of a unit whose worker or job died before `run_unit` could report, stored
+    like `run_unit`'s own failures."""
+    result = {"scene": unit[0].name, "method": unit[1], "status": "failed", "error": error}
+    _write_json(_paths(settings, *unit)["failed"], result)
+    return result
+
+
 def trains_on_cuda(settings: BenchSettings) -> bool:
     """Whether the units train on CUDA: nerfstudio's default unless `--machine.device-type` says otherwise."""
     args = settings.extra_args
@@ -112,9 +120,9 @@ class Progress:
         else:
             self.finished += 1
             chamfer = result.get("chamfer")
-            what = (f"done in {result.get('train_seconds', 0) + result.get('export_seconds', 0):.0f} s, "
-                    f"Chamfer {chamfer:.4g}" if chamfer is not None else
-                    f"done in {result.get('train_seconds', 0) + result.get('export_seconds', 0):.0f} s")
+            what = f"done in {result.get('train_seconds', 0) + result.get('export_seconds', 0):.0f} s"
+            if chamfer is not None:
+                what += f", Chamfer {chamfer:.4g}"
         print(f"[bench] {scene.name} / {method}: {what} ({self.counts()})", file=self.stream, flush=True)
 
 
@@ -171,9 +179,7 @@ def _launch_ray(todo: Sequence[Unit], settings: BenchSettings, launch: LaunchSet
                 try:
                     out[unit] = ray.get(ref)
                 except Exception as exc:  # noqa: BLE001 - a worker that died (killed, out of memory)
-                    out[unit] = {"scene": unit[0].name, "method": unit[1], "status": "failed",
-                                 "error": f"Ray task failed: {str(exc).strip().splitlines()[0]}"}
-                    _write_json(_paths(settings, *unit)["failed"], out[unit])
+                    out[unit] = _launcher_failure(settings, unit, f"Ray task failed: {str(exc).strip().splitlines()[0]}")
                 progress.done(unit, out[unit])
         return out
     finally:
@@ -205,9 +211,8 @@ def _launch_slurm(todo: Sequence[Unit], settings: BenchSettings, launch: LaunchS
             try:
                 out[unit] = job.result()
             except Exception as exc:  # noqa: BLE001 - the job itself failed (time limit, node failure)
-                out[unit] = {"scene": unit[0].name, "method": unit[1], "status": "failed",
-                             "error": f"SLURM job {job.job_id} failed: {str(exc).strip().splitlines()[-1]}"}
-                _write_json(_paths(settings, *unit)["failed"], out[unit])
+                out[unit] = _launcher_failure(settings, unit,
+                                              f"SLURM job {job.job_id} failed: {str(exc).strip().splitlines()[-1]}")
             progress.done(unit, out[unit])
         pending = still
         if pending:
