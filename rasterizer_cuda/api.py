@@ -249,7 +249,8 @@ def rasterize_surfels(
     scene units); `near`/`far` also normalise the distortion depth m = far/(far-near)(1 - near/z).
     `lowpass`: "2dgs" = 2DGS's screen filter max(G, exp(-|d|²)) (every surfel covers at least a ~1 px
     blob, edge-on ones too), "coverage" = that filter scaled by the surfel's projected footprint
-    (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes.
+    (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes, "none" = no filter (a
+    surfel covers exactly its ray-splat footprint; sub-pixel surfels can fall between pixel centres).
     `layer_tolerance` > 0: the colour and alpha are composited with EWA surface splatting's fuzzy
     z-buffer (`reference.composite.composite_layered`): surfels within a relative depth of
     `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (every

@@ -37,7 +37,7 @@ class Sugar2DTrainerConfig(TrainerConfig):
     refine_vertex_motion: Literal["free", "normal"] = "free"  # stage 2's vertex_motion (SuGaR: free)
     refine_background_mode: Optional[Literal["auto", "fixed", "random"]] = None  # stage 2's background_mode (None = stage 1's)
     refine_mask_rgb_loss: Optional[bool] = None  # stage 2's mask_rgb_loss (None = stage 1's)
-    refine_surfel_lowpass: Optional[Literal["2dgs", "coverage"]] = None  # strict 2D stage 2's surfel filter (None = stage 1's)
+    refine_surfel_lowpass: Optional[Literal["2dgs", "coverage", "none"]] = None  # strict 2D stage 2's surfel filter (None = stage 1's)
 
 
 class Sugar2DTrainer(Trainer):

@@ -72,7 +72,7 @@ def _compare(scene, view, render, names, dtype, out_tol, grad_tol):
         assert err < grad_tol, f"d/d{name}: relative error {float(err):.2e}"
 
 
-@pytest.mark.parametrize("lowpass", ["2dgs", "coverage"])
+@pytest.mark.parametrize("lowpass", ["2dgs", "coverage", "none"])
 @pytest.mark.parametrize("view_index", [0, 1, 2])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_host_surfels_equal_reference_float64(seed, view_index, lowpass):
@@ -81,7 +81,7 @@ def test_host_surfels_equal_reference_float64(seed, view_index, lowpass):
     _compare(scene, _cameras(torch.float64)[view_index], render, SURFEL_OUTPUTS, torch.float64, 1e-10, 1e-8)
 
 
-@pytest.mark.parametrize("lowpass", ["2dgs", "coverage"])
+@pytest.mark.parametrize("lowpass", ["2dgs", "coverage", "none"])
 def test_host_surfels_float32_within_kernel_tolerance(lowpass):
     scene = random_scene(2000, 3, dtype=torch.float32)
     render = lambda *a: _render_surfels(*a, lowpass=lowpass)  # noqa: E731

@@ -155,9 +155,10 @@ def test_outputs_for_the_viewer_and_eval():
 
 
 def test_surfel_lowpass_reaches_the_renderer():
-    # sub-pixel surfels: 2DGS's filter paints each as a ~1 px blob, the footprint-scaled one does not
+    # sub-pixel surfels: 2DGS's filter paints each as a ~1 px blob, the footprint-scaled one does not,
+    # and without a filter only the pixel centres inside a footprint see it
     alpha = {}
-    for lowpass in ("2dgs", "coverage"):
+    for lowpass in ("2dgs", "coverage", "none"):
         model = _model(surfel_lowpass=lowpass)
         with torch.no_grad():
             model.gauss_params["scales"].sub_(4.0)
@@ -165,6 +166,26 @@ def test_surfel_lowpass_reaches_the_renderer():
         model.eval()
         alpha[lowpass] = float(model.get_outputs_for_camera(_cameras()[0:1])["accumulation"].sum())
     assert alpha["coverage"] < 0.5 * alpha["2dgs"]
+    assert alpha["none"] < alpha["coverage"]
+
+
+def test_layer_tolerance_px_is_relative_to_the_focal_length(monkeypatch):
+    import sugar2d_method.stage1.model as stage1_model
+    seen = []
+    real = stage1_model.rasterize_surfels
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["layer_tolerance"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(stage1_model, "rasterize_surfels", spy)
+    cameras = _cameras()[0:1]
+    for px in (0.0, 3.0):
+        model = _model(layer_tolerance_px=px)
+        model.eval()
+        model.get_outputs_for_camera(cameras)
+    fx = float(cameras.fx.reshape(-1)[0])
+    assert seen == [0.0, pytest.approx(3.0 / fx)]
 
 
 def test_dbscan_runs_unless_masks_composite_a_random_background():

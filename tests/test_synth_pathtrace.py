@@ -165,8 +165,15 @@ def test_eval_mesh_with_the_scene_reports_the_crop_and_the_ground(scene, tmp_pat
     assert result["pixel_size"] == pytest.approx(np.median(dist) / meta["fl_x"], rel=1e-6)
     assert result["signed_offset_median_px"] == pytest.approx(result["signed_offset_median"] / result["pixel_size"])
     assert 0 < result["inside_fraction"] < 1
+    # a scene without a ground (a masked capture): the whole mesh, the pixel at the GT box centre
     plain = tmp_path / "plain"
-    (plain).mkdir()
+    plain.mkdir()
+    (plain / "transforms.json").write_text(json.dumps({k: v for k, v in meta.items() if k != "sugar2d_synth"}))
+    whole = json.loads(subprocess.run(args + ["--scene", str(plain), "--json", "-"], capture_output=True, text=True).stdout)
+    gt = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply"))
+    centre = (gt.get_min_bound() + gt.get_max_bound()) / 2
+    dist = [np.linalg.norm(np.asarray(fr["transform_matrix"])[:3, 3] - centre) for fr in meta["frames"]]
+    assert "ground_samples" not in whole and whole["pixel_size"] == pytest.approx(np.median(dist) / meta["fl_x"], rel=1e-6)
     (plain / "transforms.json").write_text(json.dumps({"frames": []}))
     bad = subprocess.run(args + ["--scene", str(plain)], capture_output=True, text=True)
-    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "records no ground" in bad.stderr
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "has no frames" in bad.stderr

@@ -11,7 +11,10 @@ The low-pass filter (paper Eq. 11) is 2DGS's max(G(u, v), exp(-|d|²)) ("2dgs"),
 scaled to the surfel's projected footprint ("coverage"): k exp(-|d|²) with k = sqrt(det Σ / det(Σ + sI)),
 Σ = J Jᵀ the screen covariance of the surfel at its centre (J = d(pixel)/d(u, v)) and s = 1/2 px² the
 filter's variance (Mip-Splatting's 2D filter factor). A surfel seen edge-on then covers (almost) no
-pixels instead of a ~1 px blob, so silhouettes are not dilated.
+pixels instead of a ~1 px blob, so silhouettes are not dilated. "none" switches the filter off (the
+offset NO_FILTER_OFFSET puts the filter branch beyond every cutoff): a surfel covers exactly its
+ray-splat footprint, so the rendered silhouette is its geometry's (both filters add mass beyond it,
+which training pays for by moving the surface inwards; benchmarks/RESULTS.md, surface bias).
 """
 
 from __future__ import annotations
@@ -21,9 +24,10 @@ from torch import Tensor
 
 from .common import opacity_cutoff_sq, quat_to_rotmat
 
-LOWPASS_MODES = ("2dgs", "coverage")
+LOWPASS_MODES = ("2dgs", "coverage", "none")
 FILTER_VARIANCE = 0.5  # px²: exp(-|d|²) = exp(-|d|² / (2 s)) (2DGS FilterInvSquare = 2)
 MIN_FOOTPRINT = 1e-10  # px⁴ floor of det Σ: an exactly edge-on surfel gets k ~ 1e-5, below any alpha
+NO_FILTER_OFFSET = 1e4  # "none": 2|d|² + offset exceeds every opacity cutoff (2 ln 255 ~ 11), finite (no inf - inf)
 
 
 def surfel_transform(means: Tensor, quats: Tensor, scales: Tensor, viewmat: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
@@ -67,9 +71,11 @@ def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor
 
 def filter_offset(T: Tensor, xc: Tensor, yc: Tensor, lowpass: str) -> Tensor:
     """[N] exponent offset -2 ln k of the low-pass branch (rho_filter = 2|d|² + offset): 0 for "2dgs",
-    ln det(Σ + sI) - ln det Σ for "coverage" (see the module docstring)."""
+    ln det(Σ + sI) - ln det Σ for "coverage", NO_FILTER_OFFSET for "none" (see the module docstring)."""
     if lowpass == "2dgs":
         return torch.zeros_like(xc)
+    if lowpass == "none":
+        return torch.full_like(xc, NO_FILTER_OFFSET)
     w = T[:, 2, 2]
     j00 = (T[:, 0, 0] - xc * T[:, 2, 0]) / w
     j01 = (T[:, 0, 1] - xc * T[:, 2, 1]) / w

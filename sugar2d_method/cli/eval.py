@@ -28,7 +28,7 @@ class MeshCmd:
     samples: int = 200000  # area-weighted surface samples per mesh
     seed: int = 0
     json: Optional[Path] = None  # also write the figures as JSON here ("-" = stdout only JSON)
-    scene: Optional[Path] = None  # a sugar2d-synth scene with a ground: evaluate the object crop, and the ground's flatness
+    scene: Optional[Path] = None  # the scene (transforms.json): the signed offset in training pixels; with a sugar2d-synth ground, the object crop and the ground's flatness
 
 
 @dataclass
@@ -137,14 +137,12 @@ def entrypoint() -> None:
         if isinstance(cmd, MeshCmd):
             gt_v, gt_f = read_mesh(cmd.gt, "gt")
             pr_v, pr_f = read_mesh(cmd.pred, "pred")
-            region = None
-            if cmd.scene is not None:
-                region = ObjectRegion.from_meta(load_transforms(cmd.scene))
-                if region is None:
-                    raise ValueError(f"--scene: {cmd.scene}/transforms.json records no ground and object box (sugar2d-synth --background plane)")
+            meta = load_transforms(cmd.scene) if cmd.scene is not None else None
+            region = ObjectRegion.from_meta(meta) if meta is not None else None  # None: no ground, the whole mesh
             m, flat = compare_in_region(gt_v, gt_f, pr_v, pr_f, region, samples=cmd.samples, seed=cmd.seed)
             extra = flat.as_dict() if flat is not None else {}
-            pixel = pixel_footprint(load_transforms(cmd.scene), region) if region is not None else None
+            centre = (region.box_min + region.box_max) / 2 if region is not None else (gt_v.min(0) + gt_v.max(0)) / 2
+            pixel = pixel_footprint(meta, centre) if meta is not None else None
             if pixel:
                 extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
             report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)

@@ -46,12 +46,13 @@ class ObjectRegion:
         return cls(lo, hi, float(synth["ground"]["y"]))
 
 
-def pixel_footprint(meta: dict, region: ObjectRegion) -> float:
+def pixel_footprint(meta: dict, centre: np.ndarray) -> float:
     """The size of one image pixel at the object's distance: the median over the views of the camera's
-    distance to the object's box centre divided by its focal length (pixels)."""
+    distance to `centre` (the object's box centre) divided by its focal length (pixels)."""
     from .oracle import frame_camera
 
-    centre = (region.box_min + region.box_max) / 2
+    if not meta.get("frames"):
+        raise ValueError("--scene: transforms.json has no frames (expected the scene's cameras)")
     sizes = []
     for frame in meta["frames"]:
         K, c2w = frame_camera(meta, frame)

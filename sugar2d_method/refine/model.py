@@ -72,7 +72,7 @@ class RefineModelConfig(ModelConfig):
     background_mode: Literal["auto", "fixed", "random"] = "auto"  # as stage 1 (`Sugar2DModelConfig.background_mode`)
     seed: int = 0  # seeds the random background colours by (seed, step)
     antialiased: bool = False  # 3DGS EWA with its 0.3 px² dilation as is, or with Mip-Splatting's opacity compensation (rasterize_gaussians antialiased)
-    surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # strict 2D: the surfel filter (as stage 1's surfel_lowpass)
+    surfel_lowpass: Literal["2dgs", "coverage", "none"] = "2dgs"  # strict 2D: the surfel filter (as stage 1's surfel_lowpass)
     layer_tolerance: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer (relative depth) instead of sort-order blending (not in the paper; a few times slower)
     near_plane: float = 0.01
     far_plane: float = 100.0

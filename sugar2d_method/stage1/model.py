@@ -74,7 +74,8 @@ class Sugar2DModelConfig(ModelConfig):
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
     background_mode: Literal["auto", "fixed", "random", "sky"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "sky" = a learned sky behind the surfels (stage1/sky.py, not in the paper); "auto" = random iff the scene has masks, else fixed
     sky_sh_degree: int = 3  # SH degree of the learned sky (background_mode sky)
-    surfel_lowpass: Literal["2dgs", "coverage"] = "2dgs"  # 2DGS Eq. 11 filter as is, or scaled by the surfel's footprint (rasterize_surfels lowpass)
+    surfel_lowpass: Literal["2dgs", "coverage", "none"] = "2dgs"  # 2DGS Eq. 11 filter as is, scaled by the surfel's footprint, or none (rasterize_surfels lowpass)
+    layer_tolerance_px: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer for the colour, layers this many pixel footprints deep (rasterize_surfels layer_tolerance = px / fx); 0 = 2DGS's sort-order blending
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
     mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
@@ -296,7 +297,7 @@ class Sugar2DModel(Model):
         out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
                                 sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
                                 background=background, near=self.config.near_plane, far=self.config.far_plane,
-                                lowpass=self.config.surfel_lowpass)
+                                lowpass=self.config.surfel_lowpass, layer_tolerance=self.config.layer_tolerance_px / float(K[0, 0]))
         rgb = out.rgb
         if self.sky is not None:
             rgb = rgb + (1 - out.alpha) * self.sky(ray_directions(rot_c2w, K, width, height))
