@@ -33,7 +33,7 @@ class Sugar2DTrainerConfig(TrainerConfig):
     refine_target_faces: int = 0  # decimate the stage-1 mesh to this many faces before stage 2 (0 = keep it)
     refine_strict_2d: bool = False  # Table 3: stage 2 with strict 2D surfels instead of thin 3D Gaussians
     refine_strict_2d_regularizers: bool = False  # Table 3: strict 2D plus the 2DGS regularisers
-    refine_layer_tolerance: float = 0.0  # stage 2's layer_tolerance (EWA surface splatting's fuzzy z-buffer; 0 = sort order, as the paper)
+    refine_layer_tolerance_px: float = 0.0  # stage 2's layer_tolerance_px (EWA surface splatting's fuzzy z-buffer, in pixel footprints; 0 = sort order, as the paper)
     refine_vertex_motion: Literal["free", "normal"] = "free"  # stage 2's vertex_motion (SuGaR: free)
     refine_background_mode: Optional[Literal["auto", "fixed", "random"]] = None  # stage 2's background_mode (None = stage 1's)
     refine_mask_rgb_loss: Optional[bool] = None  # stage 2's mask_rgb_loss (None = stage 1's)
@@ -93,7 +93,7 @@ def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
     cfg.pipeline.model.target_faces = stage1.refine_target_faces
     cfg.pipeline.model.strict_2d = stage1.refine_strict_2d
     cfg.pipeline.model.strict_2d_regularizers = stage1.refine_strict_2d_regularizers
-    cfg.pipeline.model.layer_tolerance = stage1.refine_layer_tolerance
+    cfg.pipeline.model.layer_tolerance_px = stage1.refine_layer_tolerance_px
     cfg.pipeline.model.vertex_motion = stage1.refine_vertex_motion
     model1 = stage1.pipeline.model
     for name in ("background_color", "background_mode", "mask_rgb_loss", "mask_boundary_px", "surfel_lowpass", "seed"):  # stage 2 sees the images (and strict 2D the surfels) as stage 1

@@ -58,12 +58,12 @@ def test_ablation_methods_differ_only_by_their_switches():
     for name, strict, reg in (("sugar2d", False, False), ("sugar2d-strict2d", True, False), ("sugar2d-strict2d-reg", True, True)):
         cfg = copy.deepcopy(eps[name])  # the registered configs are shared (tyro's defaults): mutate copies
         assert cfg.pipeline.model == full.pipeline.model and not cfg.stop_after_stage1
-        assert refine_config_for(cfg).pipeline.model.layer_tolerance == 0.0
-        cfg.refine_target_faces, cfg.refine_iterations, cfg.refine_layer_tolerance = 1234, 56, 0.007
+        assert refine_config_for(cfg).pipeline.model.layer_tolerance_px == 0.0
+        cfg.refine_target_faces, cfg.refine_iterations, cfg.refine_layer_tolerance_px = 1234, 56, 2.7
         stage2 = refine_config_for(cfg)
         assert (stage2.pipeline.model.strict_2d, stage2.pipeline.model.strict_2d_regularizers) == (strict, reg)
         assert stage2.pipeline.model.target_faces == 1234 and stage2.max_num_iterations == 56
-        assert stage2.pipeline.model.layer_tolerance == 0.007
+        assert stage2.pipeline.model.layer_tolerance_px == 2.7
     cfg = copy.deepcopy(eps["sugar2d"])
     cfg.pipeline.model.background_mode, cfg.pipeline.model.background_color, cfg.pipeline.model.seed = "fixed", (1.0, 1.0, 1.0), 3
     cfg.pipeline.model.mask_boundary_px, cfg.pipeline.model.surfel_lowpass = 2, "coverage"
@@ -87,13 +87,13 @@ def test_ns_train_sugar2d_parses_the_stage2_flags_the_readme_names():
 
     cfg = tyro.cli(AnnotatedBaseConfigUnion, args=[
         "sugar2d", "--refine-background-mode", "fixed", "--refine-mask-rgb-loss", "True", "--refine-surfel-lowpass",
-        "coverage", "--refine-vertex-motion", "normal", "--refine-strict-2d", "True", "--refine-layer-tolerance", "0.007",
+        "coverage", "--refine-vertex-motion", "normal", "--refine-strict-2d", "True", "--refine-layer-tolerance-px", "2.7",
         "--refine-target-faces", "500"])
     stage2 = refine_config_for(cfg).pipeline.model
     assert cfg.pipeline.model.background_mode == "auto" and not cfg.pipeline.model.mask_rgb_loss
     assert (stage2.background_mode, stage2.mask_rgb_loss, stage2.surfel_lowpass, stage2.vertex_motion) == (
         "fixed", True, "coverage", "normal")
-    assert (stage2.strict_2d, stage2.layer_tolerance, stage2.target_faces) == (True, 0.007, 500)
+    assert (stage2.strict_2d, stage2.layer_tolerance_px, stage2.target_faces) == (True, 2.7, 500)
 
 
 def test_ns_train_sugar2d_help_prints_config():

@@ -1,5 +1,5 @@
 """Stage 2 trains on the same background as stage 1: fixed, or a random colour per step shared by
-the render and the target (composited by the scene mask); its `antialiased` and `layer_tolerance`
+the render and the target (composited by the scene mask); its `antialiased` and `layer_tolerance_px`
 switches reach the renderer."""
 
 from __future__ import annotations
@@ -91,8 +91,8 @@ def test_normal_vertex_motion_keeps_vertices_on_their_normals(tmp_path):
 def test_layer_tolerance_reaches_the_renderer(tmp_path):
     # one flat mesh: its overlapping Gaussians form one layer, averaged instead of blended in order
     rgb = {}
-    for tol in (0.0, 0.01):
-        model = _model(tmp_path, "fixed", layer_tolerance=tol)
+    for tol in (0.0, 0.01):  # relative depth: layer_tolerance_px = tol * fx
+        model = _model(tmp_path, "fixed", layer_tolerance_px=tol * float(_camera().fx.reshape(-1)[0]))
         model.gauss_params["features_dc"].data[::2] += 1.0  # alternate the face colours
         model.gauss_params["opacities"].data.fill_(2.0)  # opaque enough that the blending order shows
         model.eval()

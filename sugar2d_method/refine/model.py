@@ -73,7 +73,7 @@ class RefineModelConfig(ModelConfig):
     seed: int = 0  # seeds the random background colours by (seed, step)
     antialiased: bool = False  # 3DGS EWA with its 0.3 px² dilation as is, or with Mip-Splatting's opacity compensation (rasterize_gaussians antialiased)
     surfel_lowpass: Literal["2dgs", "coverage", "none"] = "2dgs"  # strict 2D: the surfel filter (as stage 1's surfel_lowpass)
-    layer_tolerance: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer (relative depth) instead of sort-order blending (not in the paper; a few times slower)
+    layer_tolerance_px: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer, layers this many pixel footprints deep (rasterize_* layer_tolerance = px / fx), instead of sort-order blending (not in the paper; slower)
     near_plane: float = 0.01
     far_plane: float = 100.0
 
@@ -213,11 +213,11 @@ class RefineModel(Model):
         background = (step_background(self.background, self.random_background, self.config.seed, self.step)
                       if self.training else self.background)
         common = dict(sh_degree=self.active_sh_degree(), background=background, near=self.config.near_plane,
-                      far=self.config.far_plane)
+                      far=self.config.far_plane, layer_tolerance=self.config.layer_tolerance_px / float(K[0, 0]))
         self._last_rotation = rot_c2w.detach()
         if self.config.strict_2d:
             out = rasterize_surfels(means, rotmat_to_quat(R), torch.exp(p["scales"]), opac, sh, viewmat, K, width,
-                                    height, lowpass=self.config.surfel_lowpass, layer_tolerance=self.config.layer_tolerance,
+                                    height, lowpass=self.config.surfel_lowpass,
                                     **common)
             distortion = out.distortion
         else:
@@ -226,7 +226,7 @@ class RefineModel(Model):
             # the equal in-plane scales every bound Gaussian starts with
             out = rasterize_gaussians(means, rotmat_to_quat(R), torch.exp(p["scales"]), opac, sh, viewmat, K,
                                       width, height, antialiased=self.config.antialiased,
-                                      layer_tolerance=self.config.layer_tolerance, **common)
+                                      **common)
             distortion = None
         outputs = {"rgb": out.rgb if self.training else out.rgb.clamp(0, 1), "accumulation": out.alpha,
                    "depth": out.depth_median, "expected_depth": out.depth_expected}
