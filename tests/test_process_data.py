@@ -51,6 +51,7 @@ def test_rendered_views_register_and_match_the_true_cameras(rendered, tmp_path):
     assert "[3/3] incremental mapping" in res.stdout and "16/16 images registered" in res.stdout
     summary = json.loads((out / "sfm_summary.json").read_text())
     assert summary["registered"] == 16 and summary["mean_reprojection_error_px"] < 1.0
+    assert isinstance(summary["suspect_cameras"], dict)  # per-camera checks ran (sfm_checks; warnings in stdout)
     gt, est = _centres(json.loads((rendered / "transforms.json").read_text())), _centres(json.loads((out / "transforms.json").read_text()))
     names = sorted(gt)
     s, R, t = umeyama(np.array([est[n] for n in names]), np.array([gt[n] for n in names]))

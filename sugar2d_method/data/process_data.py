@@ -22,6 +22,7 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
+from sugar2d_method.data.sfm_checks import camera_stats, suspect_cameras
 from sugar2d_method.frames import FLIP_YZ
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
@@ -182,6 +183,9 @@ def process_data(images: Path, output_dir: Path, masks: Optional[Path] = None,
                 f"{', '.join(result.unregistered[:20])}")
         elif result.unregistered:
             log(f"note: {len(result.unregistered)} image(s) not registered: {', '.join(result.unregistered[:20])}")
+        suspects = suspect_cameras(camera_stats(result.reconstruction))
+        for name, reasons in suspects.items():
+            log(f"warning: camera {name} looks inconsistent: {'; '.join(reasons)}")
         undist = undistort(result, src, tmp / "scene")
         scene = tmp / "scene"
         if masks is not None:
@@ -223,7 +227,7 @@ def process_data(images: Path, output_dir: Path, masks: Optional[Path] = None,
         (scene / "transforms.json").write_text(json.dumps(meta, indent=2))
         summary = {"images": len(names), "registered": len(result.registered), "unregistered": result.unregistered,
                    "points": int(len(xyz)), "mean_reprojection_error_px": float(result.reconstruction.compute_mean_reprojection_error()),
-                   "cameras": len(cams), "seconds": {k: round(v, 2) for k, v in result.seconds.items()}}
+                   "cameras": len(cams), "suspect_cameras": suspects, "seconds": {k: round(v, 2) for k, v in result.seconds.items()}}
         (scene / "sfm_summary.json").write_text(json.dumps(summary, indent=2))
         if output_dir.exists():
             output_dir.rmdir()
