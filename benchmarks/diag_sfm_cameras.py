@@ -1,7 +1,9 @@
 """How far `sugar2d-process-data`'s cameras are from the truth, and which of them its checks flag (CPU).
 
-The SfM camera centres are aligned to the true ones (similarity, Umeyama on all cameras), and each
-camera's error is given in % of the rig size (the largest extent of the true centres). The
+The SfM camera centres are aligned to the true ones (similarity, Umeyama on all cameras, then once
+more without the cameras off by more than 5× the median, so one misregistered camera does not
+tilt the others), and each camera's error is given in % of the rig size (the largest extent of
+the true centres). The
 per-camera checks (`sugar2d_method/data/sfm_checks.py`) run on the output's sparse model.
 
   python benchmarks/diag_sfm_cameras.py --truth SCENE --sfm SFM_SCENE [--bad 1.0]
@@ -35,9 +37,10 @@ def main() -> None:
     gt, est = centres(args.truth), centres(args.sfm)
     names = sorted(set(gt) & set(est))
     src, dst = np.array([est[n] for n in names]), np.array([gt[n] for n in names])
-    s, R, t = umeyama(src, dst)
     size = float(np.ptp(dst, axis=0).max())
-    err = 100 * np.linalg.norm(apply_sim3(s, R, t, src) - dst, axis=1) / size
+    err = 100 * np.linalg.norm(apply_sim3(*umeyama(src, dst), src) - dst, axis=1) / size
+    inliers = err <= 5 * np.median(err)
+    err = 100 * np.linalg.norm(apply_sim3(*umeyama(src[inliers], dst[inliers]), src) - dst, axis=1) / size
     flagged = suspect_cameras(camera_stats(pycolmap.Reconstruction(args.sfm / "sparse")))
     bad = {n for n, e in zip(names, err) if e > args.bad}
     out = {"registered": len(names), "of": len(gt), "worst_error_pct": float(err.max()),
