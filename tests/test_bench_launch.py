@@ -18,7 +18,7 @@ from sugar2d_method.bench.report import tables
 from sugar2d_method.bench.runner import BenchSettings
 from sugar2d_method.synth.scene import SynthConfig, write_scene
 
-METHODS = ["sugar2d-2dgs", "sugar2d-coarse"]
+METHODS = ["sugar2d-coarse"]  # one trained method (CI time); the failing one makes the second column
 FIGURES = ("chamfer", "fscore_1", "fscore_0_5", "psnr", "gaussians")
 
 
@@ -83,7 +83,7 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
     slurm = _sweep(tmp_path / "slurm", scenes, "slurm", ["--slurm-executor", "local"])
 
     reference = _rows(tmp_path / "local")
-    assert len(reference) == 4
+    assert len(reference) == 2
     for out, proc in ((tmp_path / "ray", ray), (tmp_path / "slurm", slurm)):
         rows = _rows(out)
         assert rows.keys() == reference.keys()
@@ -97,9 +97,9 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
         report = (out / "report.md").read_text()
         assert report.count("| no-such-method | failed:") == 2
         assert "2 unit(s) failed" in proc.stdout
-        assert "running 0, queued 0, finished 4, failed 2" in proc.stderr
+        assert "running 0, queued 0, finished 2, failed 2" in proc.stderr
         assert not list(out.glob("runs/*/*.running"))
-    assert "[bench] one / sugar2d-2dgs: done in" in local.stderr
+    assert "[bench] one / sugar2d-coarse: done in" in local.stderr
 
     # a re-run on another launcher trains nothing and reports the failure again; --retry-failed retries it
     logs = {p: p.stat().st_size for p in (tmp_path / "ray" / "runs").glob("*/*.log")}
