@@ -20,7 +20,7 @@ import open3d as o3d
 
 from diag_completeness import BIN_LABELS, bin_masks, view_counts
 from sugar2d_method.eval.mesh_metrics import sample_surface, surface_distances
-from sugar2d_method.eval.object_crop import ObjectRegion, crop_object, pixel_footprint
+from sugar2d_method.eval.object_crop import ObjectRegion, crop_object, object_centre, pixel_footprint
 from sugar2d_method.eval.oracle import load_transforms
 
 
@@ -33,10 +33,7 @@ def offsets_per_bin(scene: Path, mesh_path: Path, samples: int, tolerance: float
     region = ObjectRegion.from_meta(meta)
     if region is not None:
         f = crop_object(v, f, region)
-        centre = (region.box_min + region.box_max) / 2
-    else:
-        centre = (gt_v.min(0) + gt_v.max(0)) / 2
-    pixel = pixel_footprint(meta, centre)
+    pixel = pixel_footprint(meta, object_centre(region, gt_v))
     diag = float(np.linalg.norm(gt_v.max(0) - gt_v.min(0)))
     points, _ = sample_surface(v, f, samples, np.random.default_rng(0))
     d, normals, signed = surface_distances(points, gt_v, gt_f)

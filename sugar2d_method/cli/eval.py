@@ -14,7 +14,8 @@ import tyro
 from sugar2d_method.cli.common import run_cli
 from sugar2d_method.eval.dtu import evaluate_dtu
 from sugar2d_method.eval.mesh_metrics import MeshMetrics
-from sugar2d_method.eval.object_crop import Flatness, ObjectRegion, compare_in_region, ground_flatness, pixel_footprint
+from sugar2d_method.eval.object_crop import (Flatness, ObjectRegion, compare_in_region, ground_flatness, object_centre,
+                                             pixel_footprint)
 from sugar2d_method.eval.oracle import load_transforms, oracle
 from sugar2d_method.mesh.tsdf import TSDFConfig
 
@@ -141,8 +142,7 @@ def entrypoint() -> None:
             region = ObjectRegion.from_meta(meta) if meta is not None else None  # None: no ground, the whole mesh
             m, flat = compare_in_region(gt_v, gt_f, pr_v, pr_f, region, samples=cmd.samples, seed=cmd.seed)
             extra = flat.as_dict() if flat is not None else {}
-            centre = (region.box_min + region.box_max) / 2 if region is not None else (gt_v.min(0) + gt_v.max(0)) / 2
-            pixel = pixel_footprint(meta, centre) if meta is not None else None
+            pixel = pixel_footprint(meta, object_centre(region, gt_v)) if meta is not None else None
             if pixel:
                 extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
             report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)

@@ -52,7 +52,8 @@ def suspect_cameras(cams: List[CameraStats], cfg: CheckConfig = CheckConfig()) -
     points = np.median([c.points for c in cams])
     error = np.median([c.reprojection_px for c in cams])
     dist = {c.name: neighbour_distance(c, by_name, cfg.neighbours) for c in cams}
-    typical = np.nanmedian(list(dist.values())) if np.isfinite(list(dist.values())).any() else float("nan")
+    finite = [d for d in dist.values() if np.isfinite(d)]
+    typical = float(np.median(finite)) if finite else float("nan")
     out: Dict[str, List[str]] = {}
     for c in cams:
         reasons = []

@@ -46,6 +46,13 @@ class ObjectRegion:
         return cls(lo, hi, float(synth["ground"]["y"]))
 
 
+def object_centre(region: Optional[ObjectRegion], gt_vertices: np.ndarray) -> np.ndarray:
+    """The object's box centre, or without a region (no ground) the GT mesh's bounding-box centre."""
+    if region is not None:
+        return (region.box_min + region.box_max) / 2
+    return (gt_vertices.min(0) + gt_vertices.max(0)) / 2
+
+
 def pixel_footprint(meta: dict, centre: np.ndarray) -> float:
     """The size of one image pixel at the object's distance: the median over the views of the camera's
     distance to `centre` (the object's box centre) divided by its focal length (pixels)."""
