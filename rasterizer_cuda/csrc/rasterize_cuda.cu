@@ -62,25 +62,28 @@ __global__ void tile_ranges_kernel(int64_t p, const uint64_t* __restrict__ keys,
 }
 
 template <Kind K> constexpr int params_of() { return K == Kind::Surfel ? SURFEL_PARAMS : GAUSSIAN_PARAMS; }
+// Splats per shared-memory batch: a surfel slot is 72 B, a Gaussian's 36 B, so a batch is 9 KiB
+// either way (features are read from global memory, only for the pairs that pass the alpha test).
+template <Kind K> constexpr int batch_of() { return K == Kind::Surfel ? BLOCK / 2 : BLOCK; }
 
-// One batch of splats in shared memory (what every thread of a tile reads per splat).
-template <int Q> struct SplatBatch {
-    int32_t id[BLOCK];
-    float center[BLOCK][2];
-    float opacity[BLOCK];
-    float cutoff[BLOCK];
-    float params[BLOCK][Q];
-    float feats[BLOCK][MAX_FEATURES];
+// One batch of B splats in shared memory (what every thread of a tile reads per splat).
+template <int Q, int B> struct SplatBatch {
+    int32_t id[B];
+    float center[B][2];
+    float opacity[B];
+    float cutoff[B];
+    float params[B][Q];
 
+    // Thread `slot` (< B) loads splat i.
     __device__ void load(int slot, int32_t i, const float* __restrict__ center_g, const float* __restrict__ opacity_g,
-                         const float* __restrict__ params_g, const float* __restrict__ feats_g, int nf) {
+                         const float* __restrict__ params_g) {
         id[slot] = i;
         center[slot][0] = center_g[2 * i];
         center[slot][1] = center_g[2 * i + 1];
         opacity[slot] = opacity_g[i];
         cutoff[slot] = opacity_cutoff_sq(opacity_g[i]);
+#pragma unroll
         for (int c = 0; c < Q; ++c) params[slot][c] = params_g[int64_t(Q) * i + c];
-        for (int c = 0; c < MAX_FEATURES; ++c) feats[slot][c] = c < nf ? feats_g[int64_t(nf) * i + c] : 0.f;
     }
 };
 
@@ -97,34 +100,44 @@ __device__ __forceinline__ TilePixel tile_pixel(int tiles_x, int width, int heig
     return {tile, x, y, x < width && y < height};
 }
 
+// The (splat, pixel) pair of batch slot j at pixel centre (pix_x, pix_y): alpha, depth and what the
+// vjp needs.
+template <Kind K, int Q, int B> struct SlotPair {
+    float dx, dy, rho, z, raw, alpha;
+    bool use3d, clamped;
+
+    __device__ __forceinline__ SlotPair(const SplatBatch<Q, B>& b, int j, float pix_x, float pix_y, float near) {
+        dx = pix_x - b.center[j][0];
+        dy = pix_y - b.center[j][1];
+        rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
+        alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
+    }
+};
+
 // composite.composite over one tile: one thread per pixel, splats streamed through shared memory.
-template <Kind K>
+template <Kind K, int CAP>
 __global__ void __launch_bounds__(BLOCK)
 forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                const float* __restrict__ center, const float* __restrict__ opacity, const float* __restrict__ params,
                const float* __restrict__ feats, int nf, int width, int height, float near, float far,
                float* __restrict__ image, float* __restrict__ aux, int32_t* __restrict__ last,
                int32_t* __restrict__ median_pos) {
-    constexpr int Q = params_of<K>();
-    __shared__ SplatBatch<Q> b;
+    constexpr int Q = params_of<K>(), B = batch_of<K>();
+    __shared__ SplatBatch<Q, B> b;
     const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
-    PixelState<float> s;
+    PixelState<float, CAP> s;
     pixel_init(s, !inside);
-    for (int batch = start; batch < end; batch += BLOCK) {
-        if (__syncthreads_and(s.done)) break;
+    for (int batch = start; batch < end; batch += B) {
+        if (__syncthreads_and(s.done)) break;  // also: every thread is done with the previous batch
         const int k = batch + int(threadIdx.x);
-        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
+        if (int(threadIdx.x) < B && k < end) b.load(threadIdx.x, sorted[k], center, opacity, params);
         __syncthreads();
-        const int count = min(BLOCK, end - batch);
+        const int count = min(B, end - batch);
         for (int j = 0; j < count && !s.done; ++j) {
-            const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-            float rho, z, raw;
-            bool use3d, clamped;
-            rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-            const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-            composite_step(s, alpha, z, b.feats[j], nf, batch + j, near, far);
+            const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
+            composite_step(s, p.alpha, p.z, feats + int64_t(nf) * b.id[j], nf, batch + j, near, far);
         }
     }
     if (!inside) return;
@@ -135,76 +148,81 @@ forward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ r
 }
 
 __device__ __forceinline__ float warp_sum(float v) {
+#pragma unroll
     for (int off = 16; off > 0; off >>= 1) v += __shfl_down_sync(0xffffffffu, v, off);
     return v;
 }
 
 // Sums one splat's gradients over the warp with shuffles and adds them once per warp.
-template <int Q>
+template <int Q, int CAP>
 __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, float g_dy, float g_o, float* gq,
                                                 float* gf, float* __restrict__ g_center, float* __restrict__ g_opacity,
                                                 float* __restrict__ g_params, float* __restrict__ g_feats) {
     g_dx = warp_sum(g_dx);
     g_dy = warp_sum(g_dy);
     g_o = warp_sum(g_o);
+#pragma unroll
     for (int c = 0; c < Q; ++c) gq[c] = warp_sum(gq[c]);
-    for (int c = 0; c < MAX_FEATURES; ++c)
+#pragma unroll
+    for (int c = 0; c < CAP; ++c)
         if (c < nf) gf[c] = warp_sum(gf[c]);
     if (int(threadIdx.x) % 32 == 0) {
         atomicAdd(g_center + 2 * i, -g_dx);
         atomicAdd(g_center + 2 * i + 1, -g_dy);
         atomicAdd(g_opacity + i, g_o);
+#pragma unroll
         for (int c = 0; c < Q; ++c) atomicAdd(g_params + int64_t(Q) * i + c, gq[c]);
-        for (int c = 0; c < nf; ++c) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
+#pragma unroll
+        for (int c = 0; c < CAP; ++c)
+            if (c < nf) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
     }
 }
 
 // The back-to-front pass of a backward kernel over list positions [start, stop), batch by batch
 // through shared memory: for each splat at k <= my_last with alpha > 0 at this pixel,
-// vjp(slot, k, alpha, z, g_alpha, g_z, g_f) gives the compositing gradients, which go through
-// splat_alpha and rho_depth and are added once per warp. Every thread of the block must call it.
-template <Kind K, int Q, typename Vjp>
-__device__ void backward_list(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int stop, int my_last,
-                              bool inside, float pix_x, float pix_y, float near, const float* __restrict__ center,
-                              const float* __restrict__ opacity, const float* __restrict__ params,
-                              const float* __restrict__ feats, int nf, float* __restrict__ g_center,
-                              float* __restrict__ g_opacity, float* __restrict__ g_params,
-                              float* __restrict__ g_feats, const Vjp& vjp) {
-    for (int batch_end = stop; batch_end > start; batch_end -= BLOCK) {
-        const int batch_start = max(start, batch_end - BLOCK);
+// vjp(f, k, alpha, z, g_alpha, g_z, g_f) gives the compositing gradients (f: the splat's features
+// in global memory; returns false where they are all zero), which go through splat_alpha and
+// rho_depth and are added once per warp (skipped when no lane of the warp has any). Every thread
+// of the block must call it.
+template <Kind K, int CAP, int Q, int B, typename Vjp>
+__device__ void backward_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int stop,
+                              int my_last, bool inside, float pix_x, float pix_y, float near,
+                              const float* __restrict__ center, const float* __restrict__ opacity,
+                              const float* __restrict__ params, const float* __restrict__ feats, int nf,
+                              float* __restrict__ g_center, float* __restrict__ g_opacity,
+                              float* __restrict__ g_params, float* __restrict__ g_feats, const Vjp& vjp) {
+    for (int batch_end = stop; batch_end > start; batch_end -= B) {
+        const int batch_start = max(start, batch_end - B);
         __syncthreads();
         const int k_load = batch_start + int(threadIdx.x);
-        if (k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params, feats, nf);
+        if (int(threadIdx.x) < B && k_load < batch_end) b.load(threadIdx.x, sorted[k_load], center, opacity, params);
         __syncthreads();
         for (int k = batch_end - 1; k >= batch_start; --k) {
             const int j = k - batch_start;
-            float gq[Q], gf[MAX_FEATURES], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+            float gq[Q], gf[slots<CAP>()], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+#pragma unroll
             for (int c = 0; c < Q; ++c) gq[c] = 0.f;
-            for (int c = 0; c < MAX_FEATURES; ++c) gf[c] = 0.f;
+#pragma unroll
+            for (int c = 0; c < slots<CAP>(); ++c) gf[c] = 0.f;
             bool active = inside && k <= my_last;
             if (active) {
-                const float dx = pix_x - b.center[j][0], dy = pix_y - b.center[j][1];
-                float rho, z, raw;
-                bool use3d, clamped;
-                rho_depth<K>(b.params[j], dx, dy, rho, z, use3d);
-                const float alpha = splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-                active = alpha > 0.f;
+                const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
+                float g_alpha, g_z, g_rho;
+                active = p.alpha > 0.f && vjp(feats + int64_t(nf) * b.id[j], k, p.alpha, p.z, g_alpha, g_z, gf);
                 if (active) {
-                    float g_alpha, g_z, g_rho;
-                    vjp(j, k, alpha, z, g_alpha, g_z, gf);
-                    splat_alpha_vjp(rho, raw, b.opacity[j], clamped, g_alpha, g_o, g_rho);
-                    rho_depth_vjp<K>(b.params[j], dx, dy, use3d, g_rho, g_z, gq, g_dx, g_dy);
+                    splat_alpha_vjp(p.raw, b.opacity[j], p.clamped, g_alpha, g_o, g_rho);
+                    rho_depth_vjp<K>(b.params[j], p.dx, p.dy, p.use3d, g_rho, g_z, gq, g_dx, g_dy);
                 }
             }
             if (!__any_sync(0xffffffffu, active)) continue;
-            add_splat_grads<Q>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
+            add_splat_grads<Q, CAP>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
         }
     }
 }
 
 // The backward of forward_kernel: back to front from each pixel's last composited splat; the
 // per-splat gradients of a warp are summed with shuffles, then added once per warp.
-template <Kind K>
+template <Kind K, int CAP>
 __global__ void __launch_bounds__(BLOCK)
 backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                 const float* __restrict__ center, const float* __restrict__ opacity, const float* __restrict__ params,
@@ -213,14 +231,14 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
                 const int32_t* __restrict__ median_pos, const float* __restrict__ grad_image,
                 float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
                 float* __restrict__ g_feats) {
-    constexpr int Q = params_of<K>();
-    __shared__ SplatBatch<Q> b;
+    constexpr int Q = params_of<K>(), B = batch_of<K>();
+    __shared__ SplatBatch<Q, B> b;
     __shared__ int32_t s_block_last;
     const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
 
-    PixelGrad<float> g;
+    PixelGrad<float, CAP> g;
     int32_t my_last = -1;
     if (inside) {
         const int64_t pix = int64_t(y) * width + x;
@@ -234,79 +252,72 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     __syncthreads();
     const int stop = s_block_last + 1;
 
-    backward_list<K>(b, sorted, start, stop, my_last, inside, pix_x, pix_y, near, center, opacity, params, feats, nf,
-                     g_center, g_opacity, g_params, g_feats,
-                     [&](int j, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
-                         composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, g_alpha, g_z, gf);
-                     });
+    backward_list<K, CAP>(b, sorted, start, stop, my_last, inside, pix_x, pix_y, near, center, opacity, params, feats,
+                          nf, g_center, g_opacity, g_params, g_feats,
+                          [&](const float* f, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
+                              composite_step_vjp(g, alpha, z, f, nf, k, near, far, g_alpha, g_z, gf);
+                              return true;
+                          });
 }
 
 // Streams the tile's list [start, end) through shared memory in batches and calls visit(slot, pos)
 // for each splat. Every thread of the block must call it (it synchronises).
-template <int Q, typename Visit>
-__device__ void stream_list(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int end,
+template <int Q, int B, typename Visit>
+__device__ void stream_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int end,
                             const float* __restrict__ center, const float* __restrict__ opacity,
-                            const float* __restrict__ params, const float* __restrict__ feats, int nf,
-                            const Visit& visit) {
-    for (int batch = start; batch < end; batch += BLOCK) {
+                            const float* __restrict__ params, const Visit& visit) {
+    for (int batch = start; batch < end; batch += B) {
         __syncthreads();
         const int k = batch + int(threadIdx.x);
-        if (k < end) b.load(threadIdx.x, sorted[k], center, opacity, params, feats, nf);
+        if (int(threadIdx.x) < B && k < end) b.load(threadIdx.x, sorted[k], center, opacity, params);
         __syncthreads();
-        const int count = min(BLOCK, end - batch);
+        const int count = min(B, end - batch);
         for (int j = 0; j < count; ++j) visit(j, batch + j);
     }
 }
 
 // composite.composite_layered over one tile's list [start, end), streamed twice: pass 1 the
-// nearest hit depth, pass 2 the sort-order state (median, distortion) and the layers. Returns the
-// front limit. Every thread of the block must call it.
-template <Kind K, int Q>
-__device__ float layered_pass(SplatBatch<Q>& b, const int32_t* __restrict__ sorted, int start, int end,
+// nearest hit depth, pass 2 the sort-order state (median and distortion only: the layers replace
+// its features, A and D) and the layers. Returns the front limit. Every thread of the block must call it.
+template <Kind K, int CAP, int Q, int B>
+__device__ float layered_pass(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int end,
                               const float* __restrict__ center, const float* __restrict__ opacity,
                               const float* __restrict__ params, const float* __restrict__ feats, int nf, float pix_x,
                               float pix_y, float near, float far, float front_scale, bool inside,
-                              PixelState<float>& s, LayerState<float>& l) {
-    auto alpha_depth = [&](int j, float& z) {
-        float rho, raw;
-        bool use3d, clamped;
-        rho_depth<K>(b.params[j], pix_x - b.center[j][0], pix_y - b.center[j][1], rho, z, use3d);
-        return splat_alpha(rho, z, b.opacity[j], b.cutoff[j], near, raw, clamped);
-    };
+                              PixelState<float, 0>& s, LayerState<float, CAP>& l) {
     float nearest = INFINITY;
-    stream_list(b, sorted, start, end, center, opacity, params, feats, nf, [&](int j, int) {
-        float z;
-        const float alpha = alpha_depth(j, z);
-        nearest_step(nearest, alpha, z);
+    stream_list(b, sorted, start, end, center, opacity, params, [&](int j, int) {
+        const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
+        nearest_step(nearest, p.alpha, p.z);
     });
     const float limit = nearest * front_scale;
     pixel_init(s, !inside);
     layer_init(l);
-    stream_list(b, sorted, start, end, center, opacity, params, feats, nf, [&](int j, int pos) {
-        float z;
-        const float alpha = alpha_depth(j, z);
-        if (!s.done) composite_step(s, alpha, z, b.feats[j], nf, pos, near, far);
-        layer_step(l, alpha, z, b.feats[j], nf, limit, pos);
+    stream_list(b, sorted, start, end, center, opacity, params, [&](int j, int pos) {
+        const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
+        const float* f = feats + int64_t(nf) * b.id[j];
+        if (!s.done) composite_step(s, p.alpha, p.z, f, nf, pos, near, far);
+        layer_step(l, p.alpha, p.z, f, nf, limit, pos);
     });
     return limit;
 }
 
 // composite.composite_layered over one tile (no early stop: a front-layer splat may come anywhere
 // in the list).
-template <Kind K>
+template <Kind K, int CAP>
 __global__ void __launch_bounds__(BLOCK)
 forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                        const float* __restrict__ center, const float* __restrict__ opacity,
                        const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
                        int height, float near, float far, float front_scale, float* __restrict__ image,
                        float* __restrict__ aux, int32_t* __restrict__ last, int32_t* __restrict__ median_pos) {
-    constexpr int Q = params_of<K>();
-    __shared__ SplatBatch<Q> b;
+    constexpr int Q = params_of<K>(), B = batch_of<K>();
+    __shared__ SplatBatch<Q, B> b;
     const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
-    PixelState<float> s;
-    LayerState<float> l;
-    layered_pass<K>(b, sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, feats, nf,
-                    float(x) + 0.5f, float(y) + 0.5f, near, far, front_scale, inside, s, l);
+    PixelState<float, 0> s;
+    LayerState<float, CAP> l;
+    layered_pass<K, CAP>(b, sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, feats, nf,
+                         float(x) + 0.5f, float(y) + 0.5f, near, far, front_scale, inside, s, l);
     if (!inside) return;
     const int64_t pix = int64_t(y) * width + x;
     pixel_write(s, nf, image + pix * (nf + 4), aux + AUX_CHANNELS * pix);
@@ -317,8 +328,8 @@ forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __rest
 
 // The backward of forward_layered_kernel: each pixel re-runs its two forward passes (the layer sums
 // are not stored), then visits the whole list back to front: `layer_step_vjp` for the features, A
-// and D, `composite_step_vjp` (zero feature/A/D gradients) for the median and distortion.
-template <Kind K>
+// and D, `composite_step_vjp` (no features) for the median and distortion.
+template <Kind K, int CAP>
 __global__ void __launch_bounds__(BLOCK)
 backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                         const float* __restrict__ center, const float* __restrict__ opacity,
@@ -326,42 +337,42 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
                         int height, float near, float far, float front_scale, const float* __restrict__ grad_image,
                         float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
                         float* __restrict__ g_feats) {
-    constexpr int Q = params_of<K>();
-    __shared__ SplatBatch<Q> b;
+    constexpr int Q = params_of<K>(), B = batch_of<K>();
+    __shared__ SplatBatch<Q, B> b;
     const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
     const int start = ranges[2 * tile], end = ranges[2 * tile + 1];
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
-    PixelState<float> s;
-    LayerState<float> l;
-    const float limit = layered_pass<K>(b, sorted, start, end, center, opacity, params, feats, nf, pix_x, pix_y,
-                                        near, far, front_scale, inside, s, l);
-    LayerGrad<float> lg;
-    PixelGrad<float> g;
-    {
-        float grad[MAX_FEATURES + 4] = {}, sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS],
-              sort_grad[MAX_FEATURES + 4] = {};
-        if (inside) {
-            const float* gp = grad_image + (int64_t(y) * width + x) * (nf + 4);
-            for (int c = 0; c < nf + 4; ++c) grad[c] = gp[c];
-        }
-        layer_grad_init(lg, l, grad, nf);
-        pixel_write(s, nf, sort_out, sort_aux);
-        sort_grad[nf + 2] = grad[nf + 2];
-        sort_grad[nf + 3] = grad[nf + 3];
-        pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
-    }
-    backward_list<K>(b, sorted, start, end, end - 1, inside, pix_x, pix_y, near, center, opacity, params, feats, nf,
-                     g_center, g_opacity, g_params, g_feats,
-                     [&](int j, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
-                         layer_step_vjp(lg, alpha, z, b.feats[j], nf, limit, k, g_alpha, g_z, gf);
-                         if (k <= s.last) {
-                             float ga, gz, unused[MAX_FEATURES];
-                             composite_step_vjp(g, alpha, z, b.feats[j], nf, k, near, far, ga, gz, unused);
-                             g_alpha += ga;
-                             g_z += gz;
-                         }
-                     });
+    PixelState<float, 0> s;
+    LayerState<float, CAP> l;
+    const float limit = layered_pass<K, CAP>(b, sorted, start, end, center, opacity, params, feats, nf, pix_x, pix_y,
+                                             near, far, front_scale, inside, s, l);
+    const float* grad = inside ? grad_image + (int64_t(y) * width + x) * (nf + 4) : nullptr;
+    LayerGrad<float, CAP> lg;
+    layer_grad_init(lg, l, grad, nf);
+    PixelGrad<float, 0> g;
+    sort_grad_init(g, s, grad ? grad[nf + 2] : 0.f, grad ? grad[nf + 3] : 0.f);
+    backward_list<K, CAP>(b, sorted, start, end, end - 1, inside, pix_x, pix_y, near, center, opacity, params, feats,
+                          nf, g_center, g_opacity, g_params, g_feats,
+                          [&](const float* f, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
+                              bool contributes = layer_step_vjp(lg, alpha, z, f, nf, limit, k, g_alpha, g_z, gf);
+                              if (k <= s.last) {
+                                  float ga, gz;
+                                  composite_step_vjp(g, alpha, z, f, nf, k, near, far, ga, gz,
+                                                     static_cast<float*>(nullptr));
+                                  g_alpha += ga;
+                                  g_z += gz;
+                                  contributes = true;
+                              }
+                              return contributes;
+                          });
 }
+
+// The instance of `kernel` for (kind, nf): register arrays of SMALL_FEATURES slots when nf fits,
+// else MAX_FEATURES (every instance has the same signature).
+#define R2D_PICK(kernel, kind, nf)                                                                        \
+    ((kind) == 0 ? ((nf) <= SMALL_FEATURES ? kernel<Kind::Surfel, SMALL_FEATURES> : kernel<Kind::Surfel, MAX_FEATURES>) \
+                 : ((nf) <= SMALL_FEATURES ? kernel<Kind::Gaussian, SMALL_FEATURES>                       \
+                                           : kernel<Kind::Gaussian, MAX_FEATURES>))
 
 void check_cuda(const torch::Tensor& t, const char* name, c10::ScalarType dtype) {
     TORCH_CHECK(t.is_cuda(), "rasterizer_cuda: ", name, " must be a CUDA tensor");
@@ -463,14 +474,14 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         median_pos.fill_(std::numeric_limits<int32_t>::min());
     }
     if (layer_tolerance > 0) {
-        auto launch = kind == 0 ? forward_layered_kernel<Kind::Surfel> : forward_layered_kernel<Kind::Gaussian>;
+        auto launch = R2D_PICK(forward_layered_kernel, kind, nf);
         launch<<<int(n_tiles), BLOCK, 0, stream>>>(
             sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
             float(near), float(far), float(1.0 + layer_tolerance), image.data_ptr<float>(), aux.data_ptr<float>(),
             last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
     } else {
-        auto launch = kind == 0 ? forward_kernel<Kind::Surfel> : forward_kernel<Kind::Gaussian>;
+        auto launch = R2D_PICK(forward_kernel, kind, nf);
         launch<<<int(n_tiles), BLOCK, 0, stream>>>(
             sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
@@ -506,7 +517,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     auto g_params = torch::zeros_like(params);
     auto g_feats = torch::zeros_like(feats);
     if (layer_tolerance > 0) {
-        auto launch = kind == 0 ? backward_layered_kernel<Kind::Surfel> : backward_layered_kernel<Kind::Gaussian>;
+        auto launch = R2D_PICK(backward_layered_kernel, kind, nf);
         launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
             sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
@@ -516,7 +527,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
         R2D_LAUNCH_CHECK();
         return {g_center, g_opacity, g_params, g_feats};
     }
-    auto launch = kind == 0 ? backward_kernel<Kind::Surfel> : backward_kernel<Kind::Gaussian>;
+    auto launch = R2D_PICK(backward_kernel, kind, nf);
     launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
         sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
         opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),

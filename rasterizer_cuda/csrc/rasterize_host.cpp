@@ -113,7 +113,7 @@ template <typename T> struct GradBuffers {
     // dL/d(alpha, z, f) of one (splat, pixel) pair through splat_alpha and rho_depth into splat i's row.
     template <Kind K> void add(const Pair<T>& p, const T* params, T opacity, int32_t i, T g_alpha, T g_z, const T* g_f) {
         T g_o, g_rho, g_dx, g_dy;
-        splat_alpha_vjp(p.rho, p.raw, opacity, p.clamped, g_alpha, g_o, g_rho);
+        splat_alpha_vjp(p.raw, opacity, p.clamped, g_alpha, g_o, g_rho);
         T* b = row(i);
         rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy);
         b[0] -= g_dx;
@@ -145,7 +145,7 @@ void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T*
     const int out_c = nf + 4;
     for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
         const int64_t pix = int64_t(y) * width + x;
-        PixelState<T> s;
+        PixelState<T, MAX_FEATURES> s;
         pixel_init(s, false);
         for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
             const int32_t i = sorted[pos];
@@ -168,7 +168,7 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
     GradBuffers<T> grads(n, q, nf);
     for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
         const int64_t pix = int64_t(y) * width + x;
-        PixelGrad<T> g;
+        PixelGrad<T, MAX_FEATURES> g;
         pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf, median_pos[pix]);
         for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
             const int32_t i = sorted[pos];
@@ -183,11 +183,12 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
 }
 
 // composite.composite_layered over one pixel's list [begin, end): pass 1 finds the nearest hit depth
-// (returned as the front limit), pass 2 runs the sort-order state (median, distortion) and the layers.
+// (returned as the front limit), pass 2 runs the sort-order state (median and distortion only: the
+// layers replace its features, A and D) and the layers.
 template <Kind K, typename T>
 T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const T* center, const T* opacity, const T* params,
-               int q, const T* feats, int nf, T pix_x, T pix_y, T near, T far, T front_scale, PixelState<T>& s,
-               LayerState<T>& l) {
+               int q, const T* feats, int nf, T pix_x, T pix_y, T near, T far, T front_scale, PixelState<T, 0>& s,
+               LayerState<T, MAX_FEATURES>& l) {
     T nearest = std::numeric_limits<T>::infinity();
     for (int32_t pos = begin; pos < end; ++pos) {
         const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], pix_x, pix_y, near);
@@ -214,8 +215,8 @@ void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, 
     const int out_c = nf + 4;
     for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
         const int64_t pix = int64_t(y) * width + x;
-        PixelState<T> s;
-        LayerState<T> l;
+        PixelState<T, 0> s;
+        LayerState<T, MAX_FEATURES> l;
         layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, q, feats, nf,
                         T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
         pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
@@ -238,32 +239,30 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
     for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
         const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
         const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
-        PixelState<T> s;
-        LayerState<T> l;
+        PixelState<T, 0> s;
+        LayerState<T, MAX_FEATURES> l;
         const T limit = layered_pass<K>(sorted, begin, end, center, opacity, params, q, feats, nf, pix_x, pix_y, near,
                                         far, front_scale, s, l);
         const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
-        LayerGrad<T> lg;
+        LayerGrad<T, MAX_FEATURES> lg;
         layer_grad_init(lg, l, grad, nf);
-        T sort_out[MAX_FEATURES + 4], sort_aux[AUX_CHANNELS], sort_grad[MAX_FEATURES + 4] = {};
-        pixel_write(s, nf, sort_out, sort_aux);
-        sort_grad[nf + 2] = grad[nf + 2];
-        sort_grad[nf + 3] = grad[nf + 3];
-        PixelGrad<T> g;
-        pixel_grad_init(g, sort_grad, sort_out, sort_aux, nf, s.median_pos);
+        PixelGrad<T, 0> g;
+        sort_grad_init(g, s, grad[nf + 2], grad[nf + 3]);
         for (int32_t pos = end - 1; pos >= begin; --pos) {
             const int32_t i = sorted[pos];
             const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
             if (p.alpha <= T(0)) continue;
             const T* fi = feats + int64_t(nf) * i;
             T g_alpha, g_z, g_f[MAX_FEATURES];
-            layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
+            bool contributes = layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
             if (pos <= s.last) {
-                T ga, gz, unused[MAX_FEATURES];
-                composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, unused);
+                T ga, gz;
+                composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, static_cast<T*>(nullptr));
                 g_alpha += ga;
                 g_z += gz;
+                contributes = true;
             }
+            if (!contributes) continue;
             grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
         }
     });

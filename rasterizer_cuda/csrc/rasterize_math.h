@@ -20,14 +20,24 @@ constexpr double MAX_ALPHA = 0.99;               // alpha = min(MAX_ALPHA, opaci
 constexpr double TRANSMITTANCE_THRESHOLD = 1e-4; // stop before the splat that would push T below this
 constexpr double MEDIAN_TRANSMITTANCE = 0.5;     // median depth: last splat composited while T > 0.5
 constexpr int MAX_FEATURES = 16;                 // per-splat features (colour channels + 3 normal)
+constexpr int SMALL_FEATURES = 8;                // the CUDA kernels' register arrays: 8 slots when nf <= 8, else 16
 constexpr int SURFEL_PARAMS = 13;                // per-splat pair parameters (surfel: A, B, C, T_w, filter offset)
 constexpr int GAUSSIAN_PARAMS = 4;
 constexpr int TILE_SIZE = 16;                    // CUDA block = one 16x16 tile
 
 enum class Kind : int { Surfel = 0, Gaussian = 1 };
 
+// Fast intrinsics in the CUDA kernels' float32 pair loops (exp to ~2 ulp, reciprocal to ~1 ulp);
+// exact functions on the host and in double.
+#ifdef __CUDA_ARCH__
+R2D_HD float r_exp(float x) { return __expf(x); }
+R2D_HD float r_rcp(float x) { return __fdividef(1.0f, x); }
+#else
 R2D_HD float r_exp(float x) { return expf(x); }
+R2D_HD float r_rcp(float x) { return 1.0f / x; }
+#endif
 R2D_HD double r_exp(double x) { return exp(x); }
+R2D_HD double r_rcp(double x) { return 1.0 / x; }
 R2D_HD float r_log(float x) { return logf(x); }
 R2D_HD double r_log(double x) { return log(x); }
 
@@ -38,8 +48,11 @@ template <typename T> R2D_HD T opacity_cutoff_sq(T opacity) {
 }
 
 // common.ndc_depth: 2DGS's distortion depth m = far/(far-near) (1 - near/z).
-template <typename T> R2D_HD T ndc_depth(T z, T near, T far) { return (far / (far - near)) * (T(1) - near / z); }
-template <typename T> R2D_HD T ndc_depth_dz(T z, T near, T far) { return (far / (far - near)) * near / (z * z); }
+template <typename T> R2D_HD T ndc_depth(T z, T near, T far) { return (far / (far - near)) * (T(1) - near * r_rcp(z)); }
+template <typename T> R2D_HD T ndc_depth_dz(T z, T near, T far) {
+    const T inv = r_rcp(z);
+    return (far / (far - near)) * near * inv * inv;
+}
 
 // common.pixel_range: integer pixels [first, last] whose centres (i + 0.5) lie in [lo, hi], clamped
 // to the image (first > last where the interval misses it). Clamped in floating point before the
@@ -87,7 +100,8 @@ template <typename T> R2D_HD void surfel_rho_depth(const T* q, T dx, T dy, T& rh
     const T rho2d = T(2) * (dx * dx + dy * dy) + q[12];
     use3d = (px * px + py * py <= rho2d * pz * pz) && (pz != T(0));
     if (use3d) {
-        const T u = px / pz, v = py / pz;
+        const T inv = r_rcp(pz);
+        const T u = px * inv, v = py * inv;
         rho = u * u + v * v;
         z = u * q[9] + v * q[10] + q[11];
     } else {
@@ -109,13 +123,15 @@ R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T 
     const T px = q[0] + dx * q[3] + dy * q[6];
     const T py = q[1] + dx * q[4] + dy * q[7];
     const T pz = q[2] + dx * q[5] + dy * q[8];
-    const T u = px / pz, v = py / pz;
+    const T inv = r_rcp(pz);
+    const T u = px * inv, v = py * inv;
     const T gu = T(2) * u * g_rho + q[9] * g_z;
     const T gv = T(2) * v * g_rho + q[10] * g_z;
     g_q[9] += u * g_z;
     g_q[10] += v * g_z;
     g_q[11] += g_z;
-    const T gp[3] = {gu / pz, gv / pz, -(gu * u + gv * v) / pz};
+    const T gp[3] = {gu * inv, gv * inv, -(gu * u + gv * v) * inv};
+#pragma unroll
     for (int k = 0; k < 3; ++k) {
         g_q[k] += gp[k];
         g_q[3 + k] += dx * gp[k];
@@ -173,21 +189,28 @@ template <typename T> R2D_HD T splat_alpha(T rho, T z, T opacity, T cutoff_sq, T
     return clamped ? T(MAX_ALPHA) : raw;
 }
 
-// dL/dopacity and dL/drho of a non-zero alpha (zero where it is clamped).
-template <typename T> R2D_HD void splat_alpha_vjp(T rho, T raw, T opacity, bool clamped, T g_alpha, T& g_opacity, T& g_rho) {
+// dL/dopacity and dL/drho of a non-zero alpha (zero where it is clamped); exp(-rho/2) = raw / o
+// (o >= raw >= ALPHA_THRESHOLD here).
+template <typename T> R2D_HD void splat_alpha_vjp(T raw, T opacity, bool clamped, T g_alpha, T& g_opacity, T& g_rho) {
     if (clamped) {
         g_opacity = T(0);
         g_rho = T(0);
         return;
     }
-    g_opacity = r_exp(T(-0.5) * rho) * g_alpha;
+    g_opacity = raw * r_rcp(opacity) * g_alpha;
     g_rho = T(-0.5) * raw * g_alpha;
 }
 
+// Per-pixel feature arrays have CAP slots known at compile time, of which the first nf are used;
+// every loop over them runs to CAP with `if (k < nf)`, unrolled, so the CUDA kernels index them
+// with constants and keep them in registers (a loop bounded by the runtime nf would put them in
+// local memory). CAP = 0: no features (the sort-order state of the layered compositing).
+template <int CAP> constexpr int slots() { return CAP > 0 ? CAP : 1; }
+
 // composite.composite, one pixel: the running state of front-to-back compositing.
-template <typename T> struct PixelState {
+template <typename T, int CAP> struct PixelState {
     T transmittance;           // T before the next splat
-    T feat[MAX_FEATURES];      // sum w f
+    T feat[slots<CAP>()];      // sum w f
     T acc, depth_sum;          // A = sum w, D = sum w z
     T m1, m2;                  // sum w m', sum w m'² with m' = m - m_shift (distortion moments)
     T m_shift;                 // m of the first composited splat: the distortion is invariant to a
@@ -199,9 +222,10 @@ template <typename T> struct PixelState {
     bool done;                 // compositing stopped (or the pixel is outside the image)
 };
 
-template <typename T> R2D_HD void pixel_init(PixelState<T>& s, bool outside) {
+template <typename T, int CAP> R2D_HD void pixel_init(PixelState<T, CAP>& s, bool outside) {
     s.transmittance = T(1);
-    for (int k = 0; k < MAX_FEATURES; ++k) s.feat[k] = T(0);
+#pragma unroll
+    for (int k = 0; k < slots<CAP>(); ++k) s.feat[k] = T(0);
     s.acc = s.depth_sum = s.m1 = s.m2 = s.distortion = s.median = s.m_shift = T(0);
     s.last = -1;
     s.median_pos = -1;
@@ -210,8 +234,8 @@ template <typename T> R2D_HD void pixel_init(PixelState<T>& s, bool outside) {
 
 // Adds one splat (alpha, z, features f[nf]) at list position `pos`; sets s.done (and adds nothing)
 // when it would push T below TRANSMITTANCE_THRESHOLD.
-template <typename T>
-R2D_HD void composite_step(PixelState<T>& s, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far) {
+template <typename T, int CAP>
+R2D_HD void composite_step(PixelState<T, CAP>& s, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far) {
     if (alpha <= T(0)) return;
     const T next = s.transmittance * (T(1) - alpha);
     if (next < T(TRANSMITTANCE_THRESHOLD)) {
@@ -220,14 +244,15 @@ R2D_HD void composite_step(PixelState<T>& s, T alpha, T z, const T* f, int nf, i
     }
     const T w = alpha * s.transmittance;
 #pragma unroll
-    for (int k = 0; k < MAX_FEATURES; ++k)
+    for (int k = 0; k < CAP; ++k)
         if (k < nf) s.feat[k] += w * f[k];
     if (s.transmittance > T(MEDIAN_TRANSMITTANCE)) {
         s.median = z;
         s.median_pos = pos;
     }
-    if (s.last < 0) s.m_shift = ndc_depth(z, near, far);
-    const T m = ndc_depth(z, near, far) - s.m_shift;
+    const T m_abs = ndc_depth(z, near, far);
+    if (s.last < 0) s.m_shift = m_abs;
+    const T m = m_abs - s.m_shift;
     s.distortion += w * (m * m * s.acc + s.m2 - T(2) * m * s.m1);
     s.acc += w;
     s.depth_sum += w * z;
@@ -241,8 +266,10 @@ R2D_HD void composite_step(PixelState<T>& s, T alpha, T z, const T* f, int nf, i
 // aux [AUX_CHANNELS] (T_final, M1, M2, m_shift), what the backward starts from.
 constexpr int AUX_CHANNELS = 4;
 
-template <typename T> R2D_HD void pixel_write(const PixelState<T>& s, int nf, T* out, T* aux) {
-    for (int k = 0; k < nf; ++k) out[k] = s.feat[k];
+template <typename T, int CAP> R2D_HD void pixel_write(const PixelState<T, CAP>& s, int nf, T* out, T* aux) {
+#pragma unroll
+    for (int k = 0; k < CAP; ++k)
+        if (k < nf) out[k] = s.feat[k];
     out[nf] = s.acc;
     out[nf + 1] = s.depth_sum;
     out[nf + 2] = s.median;
@@ -255,8 +282,8 @@ template <typename T> R2D_HD void pixel_write(const PixelState<T>& s, int nf, T*
 
 // The backward pass of one pixel, back to front. Holds the output gradients, the forward totals and
 // the running "behind" sum S = sum_{k after} c_k w_k.
-template <typename T> struct PixelGrad {
-    T g_feat[MAX_FEATURES];
+template <typename T, int CAP> struct PixelGrad {
+    T g_feat[slots<CAP>()];
     T g_acc, g_depth, g_median, g_distortion;
     T acc, m1, m2;         // forward totals A, M1, M2 (moments of m - m_shift)
     T m_shift;             // the forward's shift of m (no gradient: the distortion does not depend on it)
@@ -267,9 +294,11 @@ template <typename T> struct PixelGrad {
 
 // The backward state of one pixel from its output gradients `grad` [nf + 4], the forward's `out`
 // [nf + 4] and `aux` [AUX_CHANNELS] of that pixel.
-template <typename T>
-R2D_HD void pixel_grad_init(PixelGrad<T>& g, const T* grad, const T* out, const T* aux, int nf, int32_t median_pos) {
-    for (int k = 0; k < MAX_FEATURES; ++k) g.g_feat[k] = k < nf ? grad[k] : T(0);
+template <typename T, int CAP>
+R2D_HD void pixel_grad_init(PixelGrad<T, CAP>& g, const T* grad, const T* out, const T* aux, int nf,
+                            int32_t median_pos) {
+#pragma unroll
+    for (int k = 0; k < slots<CAP>(); ++k) g.g_feat[k] = k < CAP && k < nf ? grad[k] : T(0);
     g.g_acc = grad[nf];
     g.g_depth = grad[nf + 1];
     g.g_median = grad[nf + 2];
@@ -283,25 +312,44 @@ R2D_HD void pixel_grad_init(PixelGrad<T>& g, const T* grad, const T* out, const 
     g.median_pos = median_pos;
 }
 
-// dL/dalpha, dL/dz and dL/df (into g_f) of the composited splat at `pos` with (alpha, z, f).
+// The backward state of the median and distortion alone (feature, A and D gradients zero) from the
+// forward state itself: the sort-order part of the layered compositing, whose features, A and D
+// the layers replace.
+template <typename T, int CAP>
+R2D_HD void sort_grad_init(PixelGrad<T, CAP>& g, const PixelState<T, CAP>& s, T g_median, T g_distortion) {
+#pragma unroll
+    for (int k = 0; k < slots<CAP>(); ++k) g.g_feat[k] = T(0);
+    g.g_acc = g.g_depth = T(0);
+    g.g_median = g_median;
+    g.g_distortion = g_distortion;
+    g.acc = s.acc;
+    g.transmittance = s.transmittance;
+    g.m1 = s.m1;
+    g.m2 = s.m2;
+    g.m_shift = s.m_shift;
+    g.behind = T(0);
+    g.median_pos = s.median_pos;
+}
+
+// dL/dalpha, dL/dz and dL/df (into g_f[CAP]) of the composited splat at `pos` with (alpha, z, f).
 // Implements w_i = alpha_i T_i: dL/dw_i = c_i = gF·f_i + gA + gD z_i + gDist (m_i² A - 2 m_i M1 + M2),
 // dL/dalpha_i = T_i c_i - S / (1 - alpha_i), dL/dz_i = w_i gD + 2 w_i (m_i A - M1) gDist dm/dz (+ gMed).
-template <typename T>
-R2D_HD void composite_step_vjp(PixelGrad<T>& g, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far,
+template <typename T, int CAP>
+R2D_HD void composite_step_vjp(PixelGrad<T, CAP>& g, T alpha, T z, const T* f, int nf, int32_t pos, T near, T far,
                                T& g_alpha, T& g_z, T* g_f) {
-    const T one_minus = T(1) - alpha;
-    const T t_before = g.transmittance / one_minus;
+    const T inv_one_minus = r_rcp(T(1) - alpha);
+    const T t_before = g.transmittance * inv_one_minus;
     const T w = alpha * t_before;
     const T m = ndc_depth(z, near, far) - g.m_shift;
     T c = g.g_acc + g.g_depth * z + g.g_distortion * (m * m * g.acc - T(2) * m * g.m1 + g.m2);
 #pragma unroll
-    for (int k = 0; k < MAX_FEATURES; ++k) {
+    for (int k = 0; k < CAP; ++k) {
         if (k < nf) {
             c += g.g_feat[k] * f[k];
             g_f[k] = w * g.g_feat[k];
         }
     }
-    g_alpha = t_before * c - g.behind / one_minus;
+    g_alpha = t_before * c - g.behind * inv_one_minus;
     g_z = w * g.g_depth + T(2) * w * (m * g.acc - g.m1) * g.g_distortion * ndc_depth_dz(z, near, far);
     if (pos == g.median_pos) g_z += g.g_median;
     g.behind += c * w;
@@ -320,33 +368,34 @@ template <typename T> R2D_HD bool in_front(T alpha, T z, T limit) { return alpha
 
 // composite.composite_layered, one pixel: the front layer's alpha-weighted sums and the back
 // layer's front-to-back compositing (pass 2, beside `composite_step`'s state for median and distortion).
-template <typename T> struct LayerState {
-    T front_sum;                // S = sum_front alpha
-    T front_feat[MAX_FEATURES]; // sum_front alpha f
-    T front_depth;              // sum_front alpha z
-    T front_clear;              // prod_front (1 - alpha) = 1 - A_f
-    T back_transmittance;       // T of the back layer before its next splat
-    T back_feat[MAX_FEATURES];  // sum_back w f
-    T back_acc, back_depth;     // sum_back w, sum_back w z
-    int32_t back_last;          // list position of the last composited back splat, -1 = none
-    bool back_done;             // the back layer stopped at TRANSMITTANCE_THRESHOLD
+template <typename T, int CAP> struct LayerState {
+    T front_sum;                    // S = sum_front alpha
+    T front_feat[slots<CAP>()];     // sum_front alpha f
+    T front_depth;                  // sum_front alpha z
+    T front_clear;                  // prod_front (1 - alpha) = 1 - A_f
+    T back_transmittance;           // T of the back layer before its next splat
+    T back_feat[slots<CAP>()];      // sum_back w f
+    T back_acc, back_depth;         // sum_back w, sum_back w z
+    int32_t back_last;              // list position of the last composited back splat, -1 = none
+    bool back_done;                 // the back layer stopped at TRANSMITTANCE_THRESHOLD
 };
 
-template <typename T> R2D_HD void layer_init(LayerState<T>& l) {
+template <typename T, int CAP> R2D_HD void layer_init(LayerState<T, CAP>& l) {
     l.front_sum = l.front_depth = l.back_acc = l.back_depth = T(0);
-    for (int k = 0; k < MAX_FEATURES; ++k) l.front_feat[k] = l.back_feat[k] = T(0);
+#pragma unroll
+    for (int k = 0; k < slots<CAP>(); ++k) l.front_feat[k] = l.back_feat[k] = T(0);
     l.front_clear = l.back_transmittance = T(1);
     l.back_last = -1;
     l.back_done = false;
 }
 
-template <typename T>
-R2D_HD void layer_step(LayerState<T>& l, T alpha, T z, const T* f, int nf, T limit, int32_t pos) {
+template <typename T, int CAP>
+R2D_HD void layer_step(LayerState<T, CAP>& l, T alpha, T z, const T* f, int nf, T limit, int32_t pos) {
     if (alpha <= T(0)) return;
     if (in_front(alpha, z, limit)) {
         l.front_sum += alpha;
 #pragma unroll
-        for (int k = 0; k < MAX_FEATURES; ++k)
+        for (int k = 0; k < CAP; ++k)
             if (k < nf) l.front_feat[k] += alpha * f[k];
         l.front_depth += alpha * z;
         l.front_clear *= T(1) - alpha;
@@ -360,7 +409,7 @@ R2D_HD void layer_step(LayerState<T>& l, T alpha, T z, const T* f, int nf, T lim
     }
     const T w = alpha * l.back_transmittance;
 #pragma unroll
-    for (int k = 0; k < MAX_FEATURES; ++k)
+    for (int k = 0; k < CAP; ++k)
         if (k < nf) l.back_feat[k] += w * f[k];
     l.back_acc += w;
     l.back_depth += w * z;
@@ -369,10 +418,12 @@ R2D_HD void layer_step(LayerState<T>& l, T alpha, T z, const T* f, int nf, T lim
 }
 
 // Overwrites the features, A and D of a `pixel_write` output with the layered ones.
-template <typename T> R2D_HD void layer_write(const LayerState<T>& l, int nf, T* out) {
+template <typename T, int CAP> R2D_HD void layer_write(const LayerState<T, CAP>& l, int nf, T* out) {
     const T a_front = T(1) - l.front_clear;
     const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
-    for (int k = 0; k < nf; ++k) out[k] = a_front * (l.front_feat[k] * inv) + l.front_clear * l.back_feat[k];
+#pragma unroll
+    for (int k = 0; k < CAP; ++k)
+        if (k < nf) out[k] = a_front * (l.front_feat[k] * inv) + l.front_clear * l.back_feat[k];
     out[nf] = a_front + l.front_clear * l.back_acc;
     out[nf + 1] = a_front * (l.front_depth * inv) + l.front_clear * l.back_depth;
 }
@@ -383,8 +434,8 @@ template <typename T> R2D_HD void layer_write(const LayerState<T>& l, int nf, T*
 // dL/dalpha = dL/dA_f clear / (1 - alpha) + (A_f / S) (gF·(f - F_f) + gD (z - D_f)),
 // dL/df = (A_f / S) alpha gF, dL/dz = (A_f / S) alpha gD; a back splat gets `composite_step_vjp`'s
 // gradients of the back layer's weights with (gF, gA, gD) scaled by clear.
-template <typename T> struct LayerGrad {
-    T g_feat[MAX_FEATURES];  // gF
+template <typename T, int CAP> struct LayerGrad {
+    T g_feat[slots<CAP>()];  // gF
     T g_acc, g_depth;        // gA, gD
     T clear;                 // 1 - A_f
     T front_scale;           // A_f / S (0 without a front layer)
@@ -396,17 +447,20 @@ template <typename T> struct LayerGrad {
     int32_t back_last;
 };
 
-template <typename T> R2D_HD void layer_grad_init(LayerGrad<T>& g, const LayerState<T>& l, const T* grad, int nf) {
+// `grad` [nf + 4]: the pixel's output gradients, nullptr = all zero (a thread outside the image).
+template <typename T, int CAP>
+R2D_HD void layer_grad_init(LayerGrad<T, CAP>& g, const LayerState<T, CAP>& l, const T* grad, int nf) {
     const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
     g.clear = l.front_clear;
     g.front_scale = (T(1) - l.front_clear) * inv;
-    g.g_acc = grad[nf];
-    g.g_depth = grad[nf + 1];
+    g.g_acc = grad ? grad[nf] : T(0);
+    g.g_depth = grad ? grad[nf + 1] : T(0);
     g.front_mean_depth = l.front_depth * inv;
     T dot_front = T(0), dot_back = T(0);
-    for (int k = 0; k < MAX_FEATURES; ++k) {
-        g.g_feat[k] = k < nf ? grad[k] : T(0);
-        if (k < nf) {
+#pragma unroll
+    for (int k = 0; k < slots<CAP>(); ++k) {
+        g.g_feat[k] = grad && k < CAP && k < nf ? grad[k] : T(0);
+        if (k < CAP && k < nf) {
             dot_front += g.g_feat[k] * (l.front_feat[k] * inv);
             dot_back += g.g_feat[k] * l.back_feat[k];
         }
@@ -419,45 +473,48 @@ template <typename T> R2D_HD void layer_grad_init(LayerGrad<T>& g, const LayerSt
     g.back_last = l.back_last;
 }
 
-// dL/dalpha, dL/dz and dL/df (into g_f) of the splat at `pos` through the layered features, A and D;
-// splats visited back to front (the back layer's running state needs that order).
-template <typename T>
-R2D_HD void layer_step_vjp(LayerGrad<T>& g, T alpha, T z, const T* f, int nf, T limit, int32_t pos, T& g_alpha,
+// dL/dalpha, dL/dz and dL/df (into g_f[CAP]) of the splat at `pos` through the layered features, A
+// and D; splats visited back to front (the back layer's running state needs that order). Returns
+// false (all gradients zero) for a splat that is in neither layer's composite.
+template <typename T, int CAP>
+R2D_HD bool layer_step_vjp(LayerGrad<T, CAP>& g, T alpha, T z, const T* f, int nf, T limit, int32_t pos, T& g_alpha,
                            T& g_z, T* g_f) {
     g_alpha = g_z = T(0);
-    for (int k = 0; k < MAX_FEATURES; ++k) g_f[k] = T(0);
-    if (alpha <= T(0)) return;
+#pragma unroll
+    for (int k = 0; k < CAP; ++k) g_f[k] = T(0);
+    if (alpha <= T(0)) return false;
     if (in_front(alpha, z, limit)) {
         T dot = T(0);
 #pragma unroll
-        for (int k = 0; k < MAX_FEATURES; ++k) {
+        for (int k = 0; k < CAP; ++k) {
             if (k < nf) {
                 dot += g.g_feat[k] * f[k];
                 g_f[k] = g.front_scale * alpha * g.g_feat[k];
             }
         }
-        g_alpha = g.g_front_opacity * g.clear / (T(1) - alpha) +
+        g_alpha = g.g_front_opacity * g.clear * r_rcp(T(1) - alpha) +
                   g.front_scale * (dot - g.g_feat_dot_front + g.g_depth * (z - g.front_mean_depth));
         g_z = g.front_scale * alpha * g.g_depth;
-        return;
+        return true;
     }
-    if (pos > g.back_last) return;
-    const T one_minus = T(1) - alpha;
-    const T t_before = g.back_transmittance / one_minus;
+    if (pos > g.back_last) return false;
+    const T inv_one_minus = r_rcp(T(1) - alpha);
+    const T t_before = g.back_transmittance * inv_one_minus;
     const T w = alpha * t_before;
     T c = g.g_acc + g.g_depth * z;
 #pragma unroll
-    for (int k = 0; k < MAX_FEATURES; ++k) {
+    for (int k = 0; k < CAP; ++k) {
         if (k < nf) {
             c += g.g_feat[k] * f[k];
             g_f[k] = g.clear * w * g.g_feat[k];
         }
     }
     c *= g.clear;
-    g_alpha = t_before * c - g.behind / one_minus;
+    g_alpha = t_before * c - g.behind * inv_one_minus;
     g_z = g.clear * w * g.g_depth;
     g.behind += c * w;
     g.back_transmittance = t_before;
+    return true;
 }
 
 }  // namespace r2d
