@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass
-from typing import Optional
+from typing import Callable, Optional
 
 import torch
 from torch import Tensor
@@ -92,13 +92,13 @@ def _cuda_with_fallback(cuda: TileFn) -> TileFn:
     return tiles
 
 
-def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
-    """The tile rasterizer for `backend`: "torch" (reference), "cuda" (kernels; float32 tensors on a
-    GPU), "host" (the kernels' math compiled for the CPU), "auto" = "cuda" for float32 GPU tensors,
-    "host" for CPU tensors, each compiled on first use, else (or if that build fails, with one
-    warning) "torch"; a CUDA kernel that cannot launch on the card makes "auto" continue on the host
-    build (`_cuda_with_fallback`), while an explicit "cuda" raises `KernelLaunchError`. The
-    compiled backends take at most 13 colour channels."""
+def _choose_backend(backend: str, means: Tensor, channels: int) -> tuple[str, TileFn]:
+    """(choice, tile rasterizer) for `backend`: "torch" (reference), "cuda" (kernels; float32 tensors
+    on a GPU), "host" (the kernels' math compiled for the CPU), "auto" = "cuda" for float32 GPU
+    tensors, "host" for CPU tensors, each compiled on first use, else (or if that build fails, with
+    one warning) "torch"; a CUDA kernel that cannot launch on the card makes "auto" continue on the
+    host build (`_cuda_with_fallback`; the choice is then "torch": reference preprocessing), while an
+    explicit "cuda" raises `KernelLaunchError`. The compiled backends take at most 13 colour channels."""
     global _warned_auto
     if backend not in BACKENDS:
         raise ValueError(f"backend: expected one of {BACKENDS}, got {backend!r}")
@@ -112,9 +112,9 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
         elif means.device.type == "cpu" and fits:
             choice = "host"
         else:
-            return reference.rasterize_tiles
+            return "torch", reference.rasterize_tiles
         if choice == "cuda" and _cuda_failed is not None:
-            return _host_fallback(means.device)
+            return "torch", _host_fallback(means.device)
         try:
             tiles = compiled.tile_rasterizer(choice)
         except BuildError as exc:
@@ -123,10 +123,10 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
 
                 warnings.warn(f"{exc}; using the PyTorch reference backend")
                 _warned_auto = True
-            return reference.rasterize_tiles
-        return _cuda_with_fallback(tiles) if choice == "cuda" else tiles
+            return "torch", reference.rasterize_tiles
+        return choice, (_cuda_with_fallback(tiles) if choice == "cuda" else tiles)
     if backend == "torch":
-        return reference.rasterize_tiles
+        return "torch", reference.rasterize_tiles
     if backend == "cuda":
         if not means.is_cuda or means.dtype != torch.float32:
             raise ValueError(f"backend='cuda': expected float32 tensors on a CUDA device, got {means.dtype} on {means.device}")
@@ -134,15 +134,37 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> TileFn:
         raise ValueError(f"backend='host': expected CPU tensors, got {means.device}")
     if not fits:
         raise ValueError(f"colors: backend={backend!r} takes at most {compiled.MAX_FEATURES - 3} colour channels, got {channels}")
-    return compiled.tile_rasterizer(backend)
+    return backend, compiled.tile_rasterizer(backend)
 
 
-def _tile_fn(backend: str, means: Tensor, channels: int, layer_tolerance: float) -> TileFn:
-    """`_choose_backend`'s tile rasterizer, with `layer_tolerance` > 0 its layered compositing."""
+def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, fusable: bool,
+            unfused: Callable[[TileFn], dict], fused: Callable[[str, TileFn], dict]) -> dict:
+    """Render with `_choose_backend`'s tiles (`layer_tolerance` > 0: layered compositing): the
+    compiled backends preprocess in one fused call, `fused(choice, tiles)`, where `fusable` (the
+    camera needs no gradient, no precomputed covariance); otherwise the reference's PyTorch
+    preprocessing, `unfused(tiles)`. backend="auto": a CUDA kernel that cannot launch on this card
+    (one warning) makes this and every later call use the reference preprocessing and the host build."""
+    global _cuda_failed
     if not layer_tolerance >= 0:
         raise ValueError(f"layer_tolerance: expected >= 0, got {layer_tolerance}")
-    tiles = _choose_backend(backend, means, channels)
-    return functools.partial(tiles, layer_tolerance=layer_tolerance) if layer_tolerance > 0 else tiles
+    choice, tiles = _choose_backend(backend, means, channels)
+    if layer_tolerance > 0:
+        tiles = functools.partial(tiles, layer_tolerance=layer_tolerance)
+    if choice == "torch" or not fusable:
+        return unfused(tiles)
+    if backend != "auto" or choice != "cuda":
+        return fused(choice, tiles)
+    from . import compiled
+
+    try:
+        return fused(choice, tiles)
+    except compiled.KernelLaunchError as exc:
+        import warnings
+
+        warnings.warn(f"{exc}; backend='auto' continues with the host build (slow)")
+        _cuda_failed = str(exc)
+        host = _host_fallback(means.device)
+        return unfused(functools.partial(host, layer_tolerance=layer_tolerance) if layer_tolerance > 0 else host)
 
 
 def value_checks(check_inputs: Optional[bool]) -> bool:
@@ -266,9 +288,14 @@ def rasterize_surfels(
     _check_rotation_scale(quats, scales, 2, n, dtype, device, values)
     _check_camera(viewmat, K, width, height, near, far, dtype, device, values)
     bg = _background(background, channels, dtype, device, values)
-    tiles = _tile_fn(backend, means, channels, layer_tolerance)
-    out = reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width, height, bg,
-                                   near, far, tiles, lowpass)
+    from . import compiled
+
+    out = _render(
+        backend, means, channels, layer_tolerance, not (viewmat.requires_grad or K.requires_grad),
+        lambda tiles: reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width,
+                                               height, bg, near, far, tiles, lowpass),
+        lambda choice, tiles: compiled.render_surfels(choice, means, quats, scales, opacities, colors, sh_degree,
+                                                      viewmat, K, width, height, bg, near, far, tiles, lowpass))
     return SurfelRender(**out)
 
 
@@ -316,9 +343,15 @@ def rasterize_gaussians(
         raise ValueError(f"eps2d: expected >= 0, got {eps2d}")
     _check_camera(viewmat, K, width, height, near, far, dtype, device, values)
     bg = _background(background, channels, dtype, device, values)
-    tiles = _tile_fn(backend, means, channels, layer_tolerance)
-    out = reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat, K,
-                                     width, height, bg, near, far, eps2d, tiles, antialiased)
+    from . import compiled
+
+    out = _render(
+        backend, means, channels, layer_tolerance, covars is None and not (viewmat.requires_grad or K.requires_grad),
+        lambda tiles: reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat,
+                                                 K, width, height, bg, near, far, eps2d, tiles, antialiased),
+        lambda choice, tiles: compiled.render_gaussians(choice, means, quats, scales, opacities, colors, sh_degree,
+                                                        viewmat, K, width, height, bg, near, far, eps2d, tiles,
+                                                        antialiased))
     out.pop("distortion")
     return GaussianRender(**out)
 

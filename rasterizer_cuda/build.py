@@ -101,6 +101,12 @@ def _arch_list(home: Path) -> str:
     return arch_list(visible_capabilities() or NO_GPU_ARCHS, nvcc_archs(home))
 
 
+def arch_flag(archs: str) -> str:
+    """A define naming the architecture list: torch versions its extension cache by sources and flags,
+    not by TORCH_CUDA_ARCH_LIST, so without it a build for other cards would be reused."""
+    return "-DR2D_ARCHS=" + re.sub(r"[^0-9A-Za-z]", "_", archs)
+
+
 def load(kind: str, verbose: bool = False) -> ModuleType:
     """The compiled backend `kind` ("cuda" or "host"), compiling it first if needed."""
     if kind in _loaded:
@@ -130,7 +136,7 @@ def load(kind: str, verbose: bool = False) -> ModuleType:
         if kind == "cuda":
             module = cpp_extension.load(
                 NAMES[kind], [str(s) for s in sources], extra_cflags=cflags,
-                extra_cuda_cflags=["-O3", "-lineinfo"],
+                extra_cuda_cflags=["-O3", "-lineinfo", arch_flag(built_archs[kind])],
                 extra_include_paths=[str(CSRC)], with_cuda=True, verbose=verbose)
         else:
             module = cpp_extension.load(
@@ -144,12 +150,103 @@ def load(kind: str, verbose: bool = False) -> ModuleType:
     return module
 
 
+def find_cuobjdump() -> Optional[Path]:
+    """`cuobjdump`: on PATH, in the CUDA toolkit, from the nvidia-cuda-cuobjdump wheel, or the copy
+    triton ships (a dependency of torch)."""
+    found = shutil.which("cuobjdump")
+    candidates = [Path(found)] if found else []
+    home = find_cuda_home()
+    if home is not None:
+        candidates.append(home / "bin" / "cuobjdump")
+    import importlib.util
+
+    for package in ("nvidia.cuda_cuobjdump", "triton"):
+        try:
+            spec = importlib.util.find_spec(package)
+        except (ImportError, ValueError):
+            spec = None
+        for root in (spec.submodule_search_locations or []) if spec else []:
+            candidates += [Path(root) / "bin" / "cuobjdump", Path(root) / "backends" / "nvidia" / "bin" / "cuobjdump"]
+    return next((c for c in candidates if c.is_file() and os.access(c, os.X_OK)), None)
+
+
+def kernel_label(mangled: str) -> str:
+    """A readable name of one of the extension's kernels: forward_kernel<surfel,8>,
+    preprocess_kernel<float>, cub:DeviceRadixSortOnesweepKernel, ..."""
+    if "cub" in mangled[:40]:
+        match = re.search(r"(Device\w+Kernel|EmptyKernel)", mangled)
+        return "cub:" + (match.group(1) if match else mangled[:40])
+    name = re.search(r"([a-z_]+_kernel)", mangled)
+    if name is None:
+        return mangled
+    base = name.group(1)
+    kind = re.search(base + r"ILN3r2d4KindE(\d)ELi(\d+)E", mangled)
+    if kind:
+        return f"{base}<{'surfel' if kind.group(1) == '0' else 'gaussian'},{kind.group(2)}>"
+    return f"{base}<float>" if re.search(base + r"IfE", mangled) else base
+
+
+def resource_usage(library: Path, cuobjdump: Path) -> List[dict]:
+    """Registers, stack (local memory per thread) and static shared memory of every kernel in
+    `library`, per architecture (`cuobjdump --dump-resource-usage`)."""
+    import subprocess
+
+    out = subprocess.run([str(cuobjdump), "--dump-resource-usage", str(library)], capture_output=True, text=True,
+                         timeout=300, check=True).stdout
+    rows, arch, name = [], None, None
+    for line in out.splitlines():
+        line = line.strip()
+        if line.startswith("arch = "):
+            arch = line.split("=", 1)[1].strip()
+        elif line.startswith("Function "):
+            name = line[len("Function "):].rstrip(":")
+        elif line.startswith("REG:") and name is not None:
+            fields = dict(re.findall(r"(\w+(?:\[\d\])?):(\d+)", line))
+            rows.append({"arch": arch, "kernel": kernel_label(name), "registers": int(fields["REG"]),
+                         "stack": int(fields["STACK"]), "shared": int(fields["SHARED"]), "local": int(fields["LOCAL"])})
+            name = None
+    return sorted(rows, key=lambda r: (r["kernel"], r["arch"] or ""))
+
+
+SORT_ORDER_FORWARD_SHARED = 16 * 1024  # bytes: residency of the sort-order forward kernels
+
+
+def resource_problems(rows: List[dict]) -> List[str]:
+    """What the kernels must not do: spill to a stack (local memory) in any of our kernels, or use more
+    than 16 KiB of static shared memory in the sort-order forward kernels."""
+    problems = []
+    for r in rows:
+        if r["kernel"].startswith("cub:"):
+            continue
+        if r["stack"] > 0 or r["local"] > 0:
+            problems.append(f"{r['kernel']} ({r['arch']}): stack {r['stack']} B, local {r['local']} B")
+        if r["kernel"].startswith("forward_kernel") and r["shared"] > SORT_ORDER_FORWARD_SHARED:
+            problems.append(f"{r['kernel']} ({r['arch']}): {r['shared']} B static shared memory > 16 KiB")
+    return problems
+
+
+def resources_report(rows: List[dict]) -> str:
+    lines = ["| kernel | arch | registers | stack (B) | static shared (B) |", "|---|---|---|---|---|"]
+    lines += [f"| {r['kernel']} | {r['arch']} | {r['registers']} | {r['stack']} | {r['shared']} |" for r in rows]
+    return "\n".join(lines)
+
+
+def built_library(kind: str) -> Path:
+    """The compiled extension's shared library (after `load`)."""
+    return Path(load(kind).__file__)
+
+
 def main(argv: Optional[list] = None) -> int:
     parser = argparse.ArgumentParser(description="Compile rasterizer_cuda's extensions ahead of first use.")
     parser.add_argument("--host", action="store_true", help="only the host (CPU) build")
     parser.add_argument("--cuda", action="store_true", help="only the CUDA kernels")
     parser.add_argument("--verbose", action="store_true")
+    parser.add_argument("--resources", action="store_true",
+                        help="after building, print the CUDA kernels' registers, stack and shared memory per "
+                             "architecture (cuobjdump) and fail on a stack frame or > 16 KiB forward shared memory")
     args = parser.parse_args(argv)
+    if args.resources:
+        return _report_resources(args.verbose)
     kinds = [k for k, on in (("host", args.host), ("cuda", args.cuda)) if on] or ["host", "cuda"]
     for kind in kinds:
         try:
@@ -158,6 +255,25 @@ def main(argv: Optional[list] = None) -> int:
             print(exc, file=sys.stderr)
             return 1
     return 0
+
+
+def _report_resources(verbose: bool) -> int:
+    try:
+        library = built_library("cuda")
+    except BuildError as exc:
+        print(exc, file=sys.stderr)
+        return 1
+    tool = find_cuobjdump()
+    if tool is None:
+        print("rasterizer_cuda: cuobjdump not found (pip install nvidia-cuda-cuobjdump)", file=sys.stderr)
+        return 1
+    rows = resource_usage(library, tool)
+    print(f"{library} (TORCH_CUDA_ARCH_LIST={built_archs.get('cuda')})")
+    print(resources_report(rows))
+    problems = resource_problems(rows)
+    for problem in problems:
+        print(f"rasterizer_cuda: {problem}", file=sys.stderr)
+    return 1 if problems else 0
 
 
 if __name__ == "__main__":

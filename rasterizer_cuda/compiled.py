@@ -1,10 +1,8 @@
 """The compiled tile rasterizers (CUDA kernels, or their host build) behind the reference's
-`rasterize_tiles` signature, with the hand-written backward wired into autograd.
-
-Per-splat preprocessing (transform matrices, intersection planes, SH colours, screen bounds) stays
-the reference's PyTorch code (`reference/rasterize.py`), run on the tensors' device with autograd;
-the compiled code does what scales with splat-pixel pairs: tile binning (radix sort on
-(tile, depth)), front-to-back compositing and its backward.
+`rasterize_tiles` signature, with the hand-written backward wired into autograd, and the fused
+per-splat preprocessing (`render_surfels` / `render_gaussians`: transform matrices, intersection
+planes, screen bounds, depth keys, SH colours and normals in one compiled call, forward and
+backward; csrc/preprocess_math.h mirrors the reference's *_math.py function for function).
 """
 
 from __future__ import annotations
@@ -89,3 +87,85 @@ def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[T
             raise
 
     return rasterize_tiles
+
+
+LOWPASS_CODES = {"2dgs": 0, "coverage": 1, "none": 2}
+
+
+class _Preprocess(torch.autograd.Function):
+    """The fused per-splat preprocessing (csrc/preprocess_math.h): centres, pair parameters,
+    features (colours + camera-facing normals) and opacities (differentiable), boxes, visibility,
+    sort depths and radii (not). `screen_offset` (zeros) receives 2DGS's densification gradient."""
+
+    @staticmethod
+    def forward(ctx, module, config: tuple, means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor,
+                colors: Tensor, screen_offset: Tensor, viewmat: Tensor, K: Tensor):
+        inputs = [t.detach() for t in (means, quats, scales, opacities, colors, viewmat, K)]
+        outputs = module.preprocess_forward(*inputs, *config)
+        ctx.module, ctx.config = module, config
+        ctx.save_for_backward(*inputs)
+        ctx.mark_non_differentiable(*outputs[4:])
+        return tuple(outputs)
+
+    @staticmethod
+    def backward(ctx, g_center, g_params, g_feats, g_opacity, *_):
+        saved = ctx.saved_tensors
+        means = saved[0]
+        n = means.shape[0]
+        fill = lambda g, *shape: torch.zeros(shape, dtype=means.dtype, device=means.device) if g is None else g  # noqa: E731
+        nf = (3 if ctx.config[1] >= 0 else saved[4].shape[1]) + 3
+        q = 13 if ctx.config[0] == 0 else 4
+        grads = ctx.module.preprocess_backward(*saved, *ctx.config, fill(g_center, n, 2), fill(g_params, n, q),
+                                               fill(g_feats, n, nf), fill(g_opacity, n))
+        g_means, g_quats, g_scales, g_opacities, g_colors, g_screen = grads
+        return None, None, g_means, g_quats, g_scales, g_opacities, g_colors, g_screen, None, None
+
+
+def _preprocess(backend: str, kind: str, means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor,
+                colors: Tensor, sh_degree, screen_offset: Tensor, viewmat: Tensor, K: Tensor, width: int, height: int,
+                near: float, far: float, lowpass: str = "2dgs", eps2d: float = 0.3, antialiased: bool = False):
+    config = (KINDS[kind], -1 if sh_degree is None else int(sh_degree), int(width), int(height), float(near),
+              float(far), LOWPASS_CODES[lowpass], float(eps2d), bool(antialiased))
+    try:
+        return _Preprocess.apply(load(backend), config, means, quats, scales, opacities, colors, screen_offset,
+                                 viewmat, K)
+    except RuntimeError as exc:
+        if backend == "cuda" and _is_launch_failure(exc):
+            raise launch_error(exc, means.device) from exc
+        raise
+
+
+def render_surfels(backend: str, means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
+                   sh_degree, viewmat: Tensor, K: Tensor, width: int, height: int, background: Tensor, near: float,
+                   far: float, tiles, lowpass: str = "2dgs") -> dict[str, Tensor]:
+    """`reference.rasterize.render_surfels` with the per-splat preprocessing fused into one compiled
+    call of `backend` ("cuda" or "host"); the camera gets no gradient (api.py then uses the reference's)."""
+    from .reference.rasterize import _finish
+
+    screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device,
+                                requires_grad=torch.is_grad_enabled())
+    center, params, feats, opac, box, visible, depth, radius = _preprocess(
+        backend, "surfel", means, quats, scales, opacities, colors, sh_degree, screen_offset, viewmat, K, width,
+        height, near, far, lowpass=lowpass)
+    image, on_screen = tiles(center, opac, params, feats, box, visible, depth, "surfel", width, height, near, far)
+    out = _finish(image, feats.shape[1] - 3, background)
+    out["radii"] = radius * on_screen
+    out["means2d"] = screen_offset
+    return out
+
+
+def render_gaussians(backend: str, means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor, colors: Tensor,
+                     sh_degree, viewmat: Tensor, K: Tensor, width: int, height: int, background: Tensor, near: float,
+                     far: float, eps2d: float, tiles, antialiased: bool = False) -> dict[str, Tensor]:
+    """`reference.rasterize.render_gaussians` (quats and scales, no precomputed covariance) with the
+    preprocessing fused, as `render_surfels`."""
+    from .reference.rasterize import _finish
+
+    screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device)
+    center, params, feats, opac, box, visible, depth, radius = _preprocess(
+        backend, "gaussian", means, quats, scales, opacities, colors, sh_degree, screen_offset, viewmat, K, width,
+        height, near, far, eps2d=eps2d, antialiased=antialiased)
+    image, on_screen = tiles(center, opac, params, feats, box, visible, depth, "gaussian", width, height, near, far)
+    out = _finish(image, feats.shape[1] - 3, background)
+    out["radii"] = radius * on_screen
+    return out

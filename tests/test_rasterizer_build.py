@@ -87,30 +87,92 @@ def test_an_argument_error_is_not_a_launch_failure():
     assert compiled._is_launch_failure(RuntimeError("CUDA error: an illegal memory access was encountered"))
 
 
-def test_auto_falls_back_to_the_host_build_once_with_a_warning(monkeypatch):
+def _fallback_run(monkeypatch, fused):
+    """Two backend="auto" renders on a (faked) card whose CUDA tile kernels cannot launch, with
+    `fused` standing in for compiled.render_surfels; returns the host build's render, both outputs,
+    the CUDA tile calls and the warnings."""
     _fake_card(monkeypatch)
     monkeypatch.setattr(api, "_cuda_failed", None)
     calls = []
 
     def failing_cuda(*args, **kwargs):
-        calls.append("cuda")
+        calls.append("cuda tiles")
         raise compiled.KernelLaunchError("rasterizer_cuda: the CUDA kernels failed on X (compute capability 12.0; ...)")
 
-    host = api._host_fallback(torch.device("cpu"))
     wrapped = api._cuda_with_fallback(failing_cuda)
-    from rasterizer_cuda.reference import rasterize as reference
-
     from tests.test_rasterizer_reference import _good
 
     g = _good()
     ref = api.rasterize_surfels(**g, backend="host")
-    monkeypatch.setattr(api, "_choose_backend", lambda backend, means, channels: wrapped)
+    # _choose_backend's contract on a card: the CUDA tiles until a launch failed, then the host build
+    monkeypatch.setattr(api, "_choose_backend", lambda backend, means, channels: (
+        ("torch", api._host_fallback(means.device)) if api._cuda_failed else ("cuda", wrapped)))
+    monkeypatch.setattr(compiled, "render_surfels", fused)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         out = api.rasterize_surfels(**g, backend="auto")
         again = api.rasterize_surfels(**g, backend="auto")
-    assert calls == ["cuda"]  # the failing kernels are not tried again
-    assert [str(w.message).count("continues with the host build") for w in caught] == [1]
-    assert torch.equal(out.rgb, ref.rgb) and torch.equal(again.depth_median, ref.depth_median)
+    return ref, out, again, calls, [str(w.message) for w in caught]
+
+
+def _close(a, b):
+    return torch.allclose(a, b, rtol=1e-6, atol=1e-9)
+
+
+def test_auto_falls_back_to_the_host_build_once_when_the_preprocessing_cannot_launch(monkeypatch):
+    fused_calls = []
+
+    def fused_fails(choice, *args, **kwargs):
+        fused_calls.append(choice)
+        raise compiled.KernelLaunchError("rasterizer_cuda: the CUDA kernels failed on X (compute capability 12.0; ...)")
+
+    ref, out, again, calls, messages = _fallback_run(monkeypatch, fused_fails)
+    assert fused_calls == ["cuda"] and calls == []  # not tried again
+    assert [m.count("continues with the host build") for m in messages] == [1]
+    assert _close(out.rgb, ref.rgb) and _close(again.depth_median, ref.depth_median)
     assert api._cuda_failed is not None
-    assert host is not reference.rasterize_tiles
+
+
+def test_auto_falls_back_to_the_host_build_once_when_the_tiles_cannot_launch(monkeypatch):
+    real = compiled.render_surfels
+    ref, out, again, calls, messages = _fallback_run(
+        monkeypatch, lambda choice, *args, **kwargs: real("host", *args, **kwargs))
+    assert calls == ["cuda tiles"]  # the failing kernels are not tried again
+    assert [m.count("continues with the host build") for m in messages] == [1]
+    assert torch.equal(out.rgb, ref.rgb) and _close(again.depth_median, ref.depth_median)
+    assert api._cuda_failed is not None
+
+
+def test_kernel_labels_and_resource_rules():
+    mangled = "_ZN50_GLOBAL__N__482f12a6_17_rasterize_cuda_cu_6f4059ec14forward_kernelILN3r2d4KindE0ELi8EEEvPKiS4_iPKf"
+    assert build.kernel_label(mangled) == "forward_kernel<surfel,8>"
+    assert build.kernel_label("_ZN50_GLOBAL__N__4_cu_6f4059ec21preprocess_vjp_kernelIfEEvN3r2d14PreprocessArgsIT_EEl") \
+        == "preprocess_vjp_kernel<float>"
+    assert build.kernel_label("_ZN3cub33CUB_300001_SM_900detail11EmptyKernelIvEEvv") == "cub:EmptyKernel"
+    ok = {"arch": "sm_90", "registers": 48, "stack": 0, "local": 0, "shared": 10240}
+    rows = [{**ok, "kernel": "forward_kernel<surfel,8>"}, {**ok, "kernel": "cub:DeviceRadixSortOnesweepKernel",
+                                                            "shared": 49152, "stack": 16}]
+    assert build.resource_problems(rows) == []  # cub's own kernels are not ours to judge
+    spill = {**ok, "kernel": "backward_layered_kernel<surfel,16>", "stack": 224}
+    wide = {**ok, "kernel": "forward_kernel<gaussian,16>", "shared": 34816}
+    problems = build.resource_problems(rows + [spill, wide])
+    assert len(problems) == 2 and "stack 224 B" in problems[0] and "> 16 KiB" in problems[1]
+
+
+def test_built_kernels_keep_state_in_registers_and_forward_shared_memory_small():
+    """The CUDA build (as CI compiles it) read back with cuobjdump: no kernel of ours has a stack
+    frame (per-thread arrays in local memory), the sort-order forward kernels use <= 16 KiB of
+    static shared memory, on every architecture built."""
+    if build.find_cuda_home() is None:
+        pytest.skip("no CUDA toolkit")
+    tool = build.find_cuobjdump()
+    if tool is None:
+        pytest.skip("no cuobjdump (pip install nvidia-cuda-cuobjdump)")
+    rows = build.resource_usage(build.built_library("cuda"), tool)
+    names = {r["kernel"] for r in rows}
+    for kind in ("surfel", "gaussian"):
+        for cap in (8, 16):
+            for kernel in ("forward_kernel", "backward_kernel", "forward_layered_kernel", "backward_layered_kernel"):
+                assert f"{kernel}<{kind},{cap}>" in names
+    assert {"preprocess_kernel<float>", "preprocess_vjp_kernel<float>"} <= names
+    assert build.resource_problems(rows) == []

@@ -185,3 +185,76 @@ def test_backend_choice_errors():
         rasterize_surfels(means, quats, scales, opac, torch.rand(10, 14), viewmat, K, w, h, backend="host")
     with pytest.raises(ValueError, match="backend: expected one of"):
         rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="gpu")
+
+
+# The fused per-splat preprocessing (csrc/preprocess_math.h) that the compiled backends run instead
+# of the reference's PyTorch preprocessing: every SH degree, both kinds, antialiased Gaussians.
+@pytest.fixture
+def preprocess_calls(monkeypatch):
+    from rasterizer_cuda import compiled
+
+    calls = []
+    apply = compiled._Preprocess.apply
+
+    def spy(module, config, *args):
+        calls.append(config)
+        return apply(module, config, *args)
+
+    monkeypatch.setattr(compiled._Preprocess, "apply", spy)
+    return calls
+
+
+def _sh_scene(scene, sh_degree, seed):
+    means, quats, scales, opac, colors = scene
+    if sh_degree is None:
+        return scene
+    coeffs = torch.randn(means.shape[0], 16, 3, dtype=means.dtype, generator=torch.Generator().manual_seed(seed))
+    return means, quats, scales, opac, 0.3 * coeffs
+
+
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+@pytest.mark.parametrize("sh_degree", [None, 0, 1, 2, 3])
+def test_host_fused_preprocessing_surfels_equal_reference_float64(preprocess_calls, sh_degree, view_index):
+    def render(scene, view, backend):
+        means, quats, scales, opac, colors = scene
+        viewmat, K, w, h = view
+        return rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
+                                 sh_degree=sh_degree, backend=backend, lowpass="coverage")
+
+    scene = _sh_scene(random_scene(300, view_index), sh_degree, 11)
+    _compare(scene, _cameras(torch.float64)[view_index], render, SURFEL_OUTPUTS, torch.float64, 1e-10, 1e-8)
+    assert [c[:2] for c in preprocess_calls] == [(0, -1 if sh_degree is None else sh_degree)]
+
+
+@pytest.mark.parametrize("view_index", [0, 1, 2])
+@pytest.mark.parametrize("sh_degree,antialiased", [(None, False), (0, True), (1, False), (2, True), (3, True)])
+def test_host_fused_preprocessing_gaussians_equal_reference_float64(preprocess_calls, sh_degree, antialiased,
+                                                                    view_index):
+    def render(scene, view, backend):
+        means, quats, scales, opac, colors = scene
+        viewmat, K, w, h = view
+        return rasterize_gaussians(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
+                                   sh_degree=sh_degree, backend=backend, antialiased=antialiased)
+
+    scene = _sh_scene(_gaussian_scene(300, view_index), sh_degree, 12)
+    _compare(scene, _cameras(torch.float64)[view_index], render, GAUSSIAN_OUTPUTS, torch.float64, 1e-10, 1e-8)
+    assert len(preprocess_calls) == 1 and preprocess_calls[0][0] == 1 and preprocess_calls[0][-1] == antialiased
+
+
+def test_host_camera_gradient_and_covariances_use_the_reference_preprocessing(preprocess_calls):
+    means, quats, scales, opac, colors = random_scene(200, 2)
+    viewmat, K, w, h = _cameras(torch.float64)[2]
+    grads = []
+    for backend in ("torch", "host"):
+        cam = viewmat.clone().requires_grad_(True)
+        out = rasterize_surfels(means, quats, scales, opac, colors, cam, K, w, h, near=0.2, far=100.0, backend=backend)
+        out.rgb.sum().backward()
+        grads.append(cam.grad)
+    torch.testing.assert_close(grads[0], grads[1], rtol=1e-8, atol=1e-12)
+    g_means, g_quats, g_scales, g_opac, g_colors = _gaussian_scene(200, 2)
+    from rasterizer_cuda.reference.gaussian_math import gaussian_covariance
+
+    covars = gaussian_covariance(g_quats, g_scales)
+    out = rasterize_gaussians(g_means, None, None, g_opac, g_colors, viewmat, K, w, h, covars=covars, backend="host")
+    assert out.rgb.abs().sum() > 0
+    assert preprocess_calls == []  # neither is fused

@@ -8,6 +8,7 @@
 
 #include <cub/cub.cuh>
 
+#include "preprocess_ops.h"
 #include "rasterize_math.h"
 
 using namespace r2d;
@@ -379,6 +380,16 @@ void check_cuda(const torch::Tensor& t, const char* name, c10::ScalarType dtype)
     TORCH_CHECK(t.scalar_type() == dtype, "rasterizer_cuda: ", name, " must be ", c10::toString(dtype));
 }
 
+// `t` is a CUDA tensor of `dtype` with `shape` on the device of `ref` (every tensor a kernel indexes).
+void check_tensor(const torch::Tensor& t, const torch::Tensor& ref, const char* name, c10::ScalarType dtype,
+                  std::vector<int64_t> shape) {
+    check_cuda(t, name, dtype);
+    TORCH_CHECK(t.device() == ref.device(), "rasterizer_cuda: ", name, " is on ", t.device(), ", center on ",
+                ref.device());
+    TORCH_CHECK(t.sizes() == c10::IntArrayRef(shape), "rasterizer_cuda: ", name, " has shape ", t.sizes(),
+                ", expected ", c10::IntArrayRef(shape));
+}
+
 void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
                   const torch::Tensor& feats, int64_t kind) {
     TORCH_CHECK(kind == 0 || kind == 1, "rasterizer_cuda: kind must be 0 (surfel) or 1 (gaussian)");
@@ -397,7 +408,51 @@ void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, con
     TORCH_CHECK(n < (int64_t(1) << 31), "rasterizer_cuda: too many splats");
 }
 
+// The fused per-splat preprocessing (preprocess_math.h): one thread per splat.
+template <typename T> __global__ void preprocess_kernel(const PreprocessArgs<T> a, int64_t n) {
+    const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+    if (i < n) preprocess_splat(a, i);
+}
+
+template <typename T> __global__ void preprocess_vjp_kernel(const PreprocessArgs<T> a, int64_t n) {
+    const int64_t i = int64_t(blockIdx.x) * blockDim.x + threadIdx.x;
+    if (i < n) preprocess_splat_vjp(a, i);
+}
+
+void preprocess_launch(const PreprocessArgs<float>& a, int64_t n, bool backward) {
+    cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
+    if (backward)
+        preprocess_vjp_kernel<float><<<blocks_for(n), LINEAR_THREADS, 0, stream>>>(a, n);
+    else
+        preprocess_kernel<float><<<blocks_for(n), LINEAR_THREADS, 0, stream>>>(a, n);
+    R2D_LAUNCH_CHECK();
+}
+
 }  // namespace
+
+std::vector<torch::Tensor> preprocess_forward(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
+                                              torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
+                                              torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
+                                              int64_t height, double near, double far, int64_t lowpass, double eps2d,
+                                              bool antialiased) {
+    check_cuda(means, "means", torch::kFloat32);
+    const c10::cuda::CUDAGuard guard(means.device());
+    const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
+    return preprocess_forward_op<float>(means, quats, scales, opacities, colors, viewmat, K, c, preprocess_launch);
+}
+
+std::vector<torch::Tensor> preprocess_backward(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
+                                               torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
+                                               torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
+                                               int64_t height, double near, double far, int64_t lowpass, double eps2d,
+                                               bool antialiased, torch::Tensor g_center, torch::Tensor g_params,
+                                               torch::Tensor g_feats, torch::Tensor g_opacity) {
+    check_cuda(means, "means", torch::kFloat32);
+    const c10::cuda::CUDAGuard guard(means.device());
+    const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
+    return preprocess_backward_op<float>(means, quats, scales, opacities, colors, viewmat, K, c, g_center, g_params,
+                                         g_feats, g_opacity, preprocess_launch);
+}
 
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
                                              torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
@@ -407,9 +462,13 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
     check_inputs(center, opacity, params, feats, kind);
     TORCH_CHECK(layer_tolerance >= 0, "rasterizer_cuda: layer_tolerance must be >= 0");
     TORCH_CHECK(tile_size == TILE_SIZE, "rasterizer_cuda: the CUDA kernels use ", TILE_SIZE, "x", TILE_SIZE, " tiles");
-    check_cuda(box, "box", torch::kFloat64);
-    check_cuda(visible, "visible", torch::kBool);
-    check_cuda(depth, "depth", torch::kFloat32);
+    const int64_t n_in = params.size(0);
+    check_tensor(opacity, center, "opacities", torch::kFloat32, {n_in});
+    check_tensor(params, center, "pair_params", torch::kFloat32, {n_in, params.size(1)});
+    check_tensor(feats, center, "feats", torch::kFloat32, {n_in, feats.size(1)});
+    check_tensor(box, center, "box", torch::kFloat64, {n_in, 4});
+    check_tensor(visible, center, "visible", torch::kBool, {n_in});
+    check_tensor(depth, center, "depth", torch::kFloat32, {n_in});
     TORCH_CHECK(width > 0 && height > 0 && width * height < (int64_t(1) << 31), "rasterizer_cuda: bad image size");
     const c10::cuda::CUDAGuard guard(center.device());
     cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
@@ -500,7 +559,22 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
                                               double layer_tolerance) {
     check_inputs(center, opacity, params, feats, kind);
-    check_cuda(grad_image, "grad_image", torch::kFloat32);
+    const int64_t n_in = params.size(0), channels = feats.size(1) + 4;
+    check_tensor(opacity, center, "opacities", torch::kFloat32, {n_in});
+    check_tensor(params, center, "pair_params", torch::kFloat32, {n_in, params.size(1)});
+    check_tensor(feats, center, "feats", torch::kFloat32, {n_in, feats.size(1)});
+    check_tensor(image, center, "image", torch::kFloat32, {height, width, channels});
+    check_tensor(aux, center, "aux", torch::kFloat32, {height, width, AUX_CHANNELS});
+    check_tensor(last, center, "last", torch::kInt32, {height, width});
+    check_tensor(median_pos, center, "median_pos", torch::kInt32, {height, width});
+    check_tensor(grad_image, center, "grad_image", torch::kFloat32, {height, width, channels});
+    TORCH_CHECK(sorted_ids.dim() == 1, "rasterizer_cuda: sorted_ids must be 1-D");
+    check_tensor(sorted_ids, center, "sorted_ids", torch::kInt32, {sorted_ids.size(0)});
+    TORCH_CHECK(meta.numel() == 3 && meta.scalar_type() == torch::kInt64 && meta.device().is_cpu(),
+                "rasterizer_cuda: meta must be the forward's [tiles_x, tiles_y, tile] CPU tensor");
+    TORCH_CHECK(image.is_contiguous() && aux.is_contiguous() && last.is_contiguous() && median_pos.is_contiguous() &&
+                    sorted_ids.is_contiguous() && ranges.is_contiguous(),
+                "rasterizer_cuda: the forward's buffers must be contiguous");
     const c10::cuda::CUDAGuard guard(center.device());
     cudaStream_t stream = c10::cuda::getCurrentCUDAStream();
     center = center.contiguous();
@@ -510,8 +584,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     grad_image = grad_image.contiguous();
     const int nf = int(feats.size(1));
     TORCH_CHECK(grad_image.sizes() == image.sizes(), "rasterizer_cuda: grad_image has the wrong shape");
-    auto m = meta.cpu();
-    const int tiles_x = int(m[0].item<int64_t>()), tiles_y = int(m[1].item<int64_t>());
+    const int64_t* m = meta.data_ptr<int64_t>();
+    const int tiles_x = int(m[0]), tiles_y = int(m[1]);
+    check_tensor(ranges, center, "ranges", torch::kInt32, {int64_t(tiles_x) * tiles_y, 2});
     auto g_center = torch::zeros_like(center);
     auto g_opacity = torch::zeros_like(opacity);
     auto g_params = torch::zeros_like(params);
@@ -541,4 +616,6 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
     m.def("rasterize_forward", &rasterize_forward, "tile rasterizer forward (CUDA)");
     m.def("rasterize_backward", &rasterize_backward, "tile rasterizer backward (CUDA)");
+    m.def("preprocess_forward", &preprocess_forward, "fused per-splat preprocessing (CUDA)");
+    m.def("preprocess_backward", &preprocess_backward, "its backward (CUDA)");
 }

@@ -8,6 +8,7 @@
 #include <numeric>
 #include <vector>
 
+#include "preprocess_ops.h"
 #include "rasterize_math.h"
 
 using namespace r2d;
@@ -363,7 +364,52 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     return {g_center, g_opacity, g_params, g_feats};
 }
 
+// The fused per-splat preprocessing (preprocess_math.h) over all splats, in parallel.
+template <typename T> void preprocess_loop(const PreprocessArgs<T>& a, int64_t n, bool backward) {
+    at::parallel_for(0, n, 256, [&](int64_t begin, int64_t end) {
+        for (int64_t i = begin; i < end; ++i) {
+            if (backward)
+                preprocess_splat_vjp(a, i);
+            else
+                preprocess_splat(a, i);
+        }
+    });
+}
+
+std::vector<torch::Tensor> preprocess_forward(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
+                                              torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
+                                              torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
+                                              int64_t height, double near, double far, int64_t lowpass, double eps2d,
+                                              bool antialiased) {
+    TORCH_CHECK(means.device().is_cpu(), "rasterizer_cuda host: means must be a CPU tensor");
+    const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
+    std::vector<torch::Tensor> out;
+    AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "preprocess_forward_host", [&] {
+        out = preprocess_forward_op<scalar_t>(means, quats, scales, opacities, colors, viewmat, K, c,
+                                              preprocess_loop<scalar_t>);
+    });
+    return out;
+}
+
+std::vector<torch::Tensor> preprocess_backward(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
+                                               torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
+                                               torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
+                                               int64_t height, double near, double far, int64_t lowpass, double eps2d,
+                                               bool antialiased, torch::Tensor g_center, torch::Tensor g_params,
+                                               torch::Tensor g_feats, torch::Tensor g_opacity) {
+    TORCH_CHECK(means.device().is_cpu(), "rasterizer_cuda host: means must be a CPU tensor");
+    const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
+    std::vector<torch::Tensor> out;
+    AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "preprocess_backward_host", [&] {
+        out = preprocess_backward_op<scalar_t>(means, quats, scales, opacities, colors, viewmat, K, c, g_center,
+                                               g_params, g_feats, g_opacity, preprocess_loop<scalar_t>);
+    });
+    return out;
+}
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
     m.def("rasterize_forward", &rasterize_forward, "tile rasterizer forward (host build)");
     m.def("rasterize_backward", &rasterize_backward, "tile rasterizer backward (host build)");
+    m.def("preprocess_forward", &preprocess_forward, "fused per-splat preprocessing (host build)");
+    m.def("preprocess_backward", &preprocess_backward, "its backward (host build)");
 }
