@@ -174,3 +174,30 @@ def test_cuda_off_screen_and_empty_inputs():
     empty = [t[:0] for t in (means, quats, scales, opac, colors)]
     out = _surfels(empty, viewmat, K, 64, 48, "cuda")
     assert out.rgb.shape == (48, 64, 3) and out.alpha.abs().max() == 0
+
+
+@pytest.mark.parametrize("kind,sh_degree", [("surfel", 3), ("surfel", 1), ("gaussian", 3), ("gaussian", 2)])
+def test_cuda_fused_preprocessing_sh_colours_match_reference(kind, sh_degree):
+    """The fused preprocessing kernels (SH colours, antialiased Gaussians) against the float64 reference."""
+    means, quats, scales, opac, _ = _scene(20000, 9, 256, kind == "gaussian")
+    sh = 0.3 * torch.randn(means.shape[0], 16, 3, generator=torch.Generator().manual_seed(9)).cuda()
+    viewmat, K = _view("inside", 256, 192)
+
+    def render(inputs, cast):
+        fn = rasterize_surfels if kind == "surfel" else rasterize_gaussians
+        extra = {} if kind == "surfel" else {"antialiased": True}
+        return fn(*inputs, viewmat.to(cast), K.to(cast), 256, 192, sh_degree=sh_degree, near=0.2, far=100.0,
+                  backend="cuda" if cast == torch.float32 else "torch", **extra)
+
+    ref_in = [t.double().requires_grad_(True) for t in (means, quats, scales, opac, sh)]
+    cuda_in = [t.clone().requires_grad_(True) for t in (means, quats, scales, opac, sh)]
+    ref, out = render(ref_in, torch.float64), render(cuda_in, torch.float32)
+    err = float((ref.rgb - out.rgb.double()).norm() / ref.rgb.norm())
+    _record(f"{kind} sh{sh_degree} output rgb", err)
+    assert err < 1e-4
+    (ref.rgb.square().sum() + ref.normal.sum()).backward()
+    (out.rgb.square().sum() + out.normal.sum()).backward()
+    for name, a, b in zip(INPUTS, ref_in, cuda_in):
+        err = float((a.grad - b.grad.double()).norm() / a.grad.norm().clamp_min(1e-30))
+        _record(f"{kind} sh{sh_degree} grad {name}", err)
+        assert err < 1e-3, f"d/d{name}: relative error {err:.2e}"
