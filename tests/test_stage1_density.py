@@ -129,3 +129,47 @@ def test_scene_extent_is_2dgs():
     centers = torch.tensor([[1.0, 0, 0], [-1.0, 0, 0], [0, 2.0, 0]])
     mean = centers.mean(0)
     assert scene_extent(centers) == pytest.approx(1.1 * float((centers - mean).norm(dim=1).max()))
+
+
+def _small_surfel_scene(n=6000, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    means = (torch.rand(n, 3, generator=g) - 0.5) * 2
+    means[:, 2] += 3
+    quats = torch.randn(n, 4, generator=g)
+    scales = torch.exp(torch.empty(n, 2).uniform_(np.log(5e-4), np.log(2e-2), generator=g))
+    opac = 0.2 + 0.7 * torch.rand(n, generator=g)
+    colors = torch.rand(n, 3, generator=g)
+    K = torch.tensor([[180.0, 0, 100], [0, 180.0, 75], [0, 0, 1]])
+    return means, quats, scales, opac, colors, torch.eye(4), K, torch.rand(150, 200, 3, generator=g)
+
+
+@pytest.mark.parametrize("lowpass", ["2dgs", "none"])
+def test_surfels_below_the_filter_size_get_no_densification_gradient_under_2dgs_filter(lowpass):
+    """The reason for DensityStats' screen_std gate: with 2DGS's filter, a surfel whose largest screen
+    std is below 1/√2 px has an exactly zero ray-splat gradient; without the filter it has a large one."""
+    from rasterizer_cuda import rasterize_surfels
+    from rasterizer_cuda.reference.surfel_math import largest_screen_std, projected_center, surfel_transform
+
+    means, quats, scales, opac, colors, view, K, target = _small_surfel_scene()
+    out = rasterize_surfels(means, quats, scales, opac, colors, view, K, 200, 150, near=0.2, far=100.0,
+                            lowpass=lowpass, backend="torch")
+    (out.rgb - target).abs().sum().backward()
+    T, _ = surfel_transform(means, quats, scales, view, K)
+    std = largest_screen_std(T, *projected_center(T))
+    grad = out.means2d.grad.norm(dim=-1)
+    small, large = (out.radii > 0) & (std < 0.7), (out.radii > 0) & (std > 0.75)
+    assert small.sum() > 500 and large.sum() > 100
+    if lowpass == "2dgs":
+        assert float(grad[small].abs().max()) == 0.0
+        assert float((grad[large] > 0).float().mean()) > 0.5  # the rest are hidden behind others
+    else:
+        assert float((grad[small] > 0).float().mean()) > 0.5
+        assert float(grad[small].mean()) > 0.5 * float(grad[large].mean())  # what made densification run away
+
+
+def test_density_stats_count_sub_filter_surfels_with_zero_gradient():
+    stats = DensityStats(4)
+    grads = torch.tensor([[1e-3, 0.0], [2e-3, 0.0], [3e-3, 0.0], [4e-3, 0.0]])
+    stats.accumulate(grads, torch.tensor([1, 1, 1, 0]), 2, 2, screen_std=torch.tensor([0.5, 0.71, 2.0, 3.0]))
+    assert torch.allclose(stats.grad_sum, torch.tensor([0.0, 2e-3, 3e-3, 0.0]))
+    assert torch.equal(stats.count, torch.tensor([1.0, 1.0, 1.0, 0.0]))
