@@ -1,8 +1,8 @@
 """The one GPU run of the CUDA rasterizer: build, check and time it against gsplat in one command.
 
 Steps (each recorded in the report; a step that the time budget cannot fit is marked skipped):
-1. builds ours (`python -m rasterizer_cuda.build --cuda`, for this card) and gsplat's JIT kernels
-   concurrently, and reads our kernels' registers/stack/shared memory back (cuobjdump);
+1. builds ours (`python -m rasterizer_cuda.build --cuda` for this card, and `--host`) and gsplat's
+   JIT kernels concurrently, and reads our kernels' registers/stack/shared memory back (cuobjdump);
 2. the `gpu` parity tests (tests/test_rasterizer_cuda.py: every output and gradient against the
    float64 reference) with their worst errors;
 3. kernel-level exact checks: the host build with the CUDA tile size against the CUDA kernels on
@@ -344,14 +344,17 @@ def main() -> int:
         gsplat_proc = subprocess.Popen([sys.executable, "-c", GSPLAT_BUILD], env=env, cwd=ROOT,
                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     t = time.time()
-    build = subprocess.run([sys.executable, "-m", "rasterizer_cuda.build"], env=env, cwd=ROOT, capture_output=True,
-                           text=True)
-    report["steps"]["build_ours"] = {"rc": build.returncode, "seconds": round(time.time() - t, 1),
-                                     "tail": build.stderr[-800:]}
-    save()
-    if build.returncode != 0:
-        print(build.stderr[-3000:], file=sys.stderr)
-        return 1
+    builds = {kind: subprocess.Popen([sys.executable, "-m", "rasterizer_cuda.build", f"--{kind}"], env=env, cwd=ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+              for kind in ("cuda", "host")}
+    for kind, proc in builds.items():
+        out, _ = proc.communicate()
+        report["steps"][f"build_{kind}"] = {"rc": proc.returncode, "seconds": round(time.time() - t, 1),
+                                            "tail": out[-800:]}
+        save()
+        if proc.returncode != 0:
+            print(out[-3000:], file=sys.stderr)
+            return 1
     from rasterizer_cuda import build as r2d_build
 
     tool = r2d_build.find_cuobjdump()

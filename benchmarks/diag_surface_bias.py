@@ -31,8 +31,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from rasterizer_cuda.api import rasterize_surfels
+from rasterizer_cuda.api import normal_from_depth, rasterize_surfels
+from rasterizer_cuda.reference.common import SH_C0
 from sugar2d_method.stage1.init import quats_from_normals
+from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss
 
 COS_BINS = (0.0, 0.25, 0.5, 0.75, 1.0001)
 
@@ -127,14 +129,22 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
     log_scales = torch.full((args.surfels, 2), math.log(0.6 * spacing), dtype=torch.float32).requires_grad_()
     logit_op = torch.full((args.surfels,), math.log(0.9 / 0.1), dtype=torch.float32).requires_grad_()
     colors = texture(torch.tensor(pts)).float().requires_grad_()
-    opt = torch.optim.Adam([
-        {"params": [means], "lr": 1.6e-4}, {"params": [quats], "lr": 1e-3},
-        {"params": [log_scales], "lr": 5e-3}, {"params": [logit_op], "lr": 0.05}, {"params": [colors], "lr": 2.5e-3},
-    ], eps=1e-15)
+    groups = [{"params": [means], "lr": 1.6e-4}, {"params": [quats], "lr": 1e-3},
+              {"params": [log_scales], "lr": 5e-3}, {"params": [logit_op], "lr": 0.05}]
+    sh_rest = None
+    if args.sh_degree is None:
+        groups.append({"params": [colors], "lr": 2.5e-3})
+    else:  # stage 1's view-dependent colour: DC from the texture, higher bands from zero (3DGS rates)
+        colors = ((colors.detach() - 0.5) / SH_C0).requires_grad_()
+        sh_rest = torch.zeros(args.surfels, 15, 3, requires_grad=True)
+        groups += [{"params": [colors], "lr": 2.5e-3}, {"params": [sh_rest], "lr": 2.5e-3 / 20}]
+    opt = torch.optim.Adam(groups, eps=1e-15)
 
     def render(i: int, bg: torch.Tensor):
-        return rasterize_surfels(means, quats, log_scales.exp(), torch.sigmoid(logit_op), colors, cams[i].float(),
-                                 K.float(), w, h, background=bg, lowpass=lowpass, near=0.2, far=10.0, layer_tolerance=args.layer_px / f)
+        col = colors if sh_rest is None else torch.cat([colors[:, None], sh_rest], dim=1)
+        return rasterize_surfels(means, quats, log_scales.exp(), torch.sigmoid(logit_op), col, cams[i].float(),
+                                 K.float(), w, h, sh_degree=args.sh_degree, background=bg, lowpass=lowpass, near=0.2,
+                                 far=10.0, layer_tolerance=args.layer_px / f)
 
     if args.landscape:
         return landscape(args, photos, cams, K, w, h, pixel, means, quats, log_scales, logit_op, colors, lowpass)
@@ -148,6 +158,11 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         loss = (out.rgb - target).abs().mean()
         if args.dssim > 0:
             loss = (1 - args.dssim) * loss + args.dssim * (1 - ssim(out.rgb, target))
+        if args.distortion > 0:  # stage 1's Ld
+            loss = loss + args.distortion * distortion_loss(out.distortion)
+        if args.depth_normal > 0:  # stage 1's Lc on the median depth (depth_ratio 1)
+            depth_normal = normal_from_depth(out.depth_median, cams[i].float(), K.float()) * out.alpha.detach()
+            loss = loss + args.depth_normal * depth_normal_loss(out.normal, depth_normal)
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -178,7 +193,8 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
             sil.append(float((a_pred - a_true) / edge.sum().clamp_min(1)))
     result = {
         "lowpass": lowpass, "layer_px": args.layer_px, "width": w, "steps": args.steps, "supersample": args.supersample,
-        "background": args.background, "dssim": args.dssim, "pixel": pixel, "seconds": round(seconds, 1),
+        "background": args.background, "dssim": args.dssim, "distortion": args.distortion,
+        "depth_normal": args.depth_normal, "sh_degree": args.sh_degree, "pixel": pixel, "seconds": round(seconds, 1),
         "surfel_offset_px": round(float(radial.median()), 3), "surfels": args.surfels, "surfels_kept": int(keep.sum()), "views": args.views,
         "silhouette_px": round(float(np.median(sil)), 3),
     }
@@ -248,6 +264,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--supersample", type=int, default=4)
     ap.add_argument("--background", choices=("random", "black"), default="random")
     ap.add_argument("--dssim", type=float, default=0.0)
+    ap.add_argument("--distortion", type=float, default=0.0, help="stage 1's distortion weight (paper: 1000)")
+    ap.add_argument("--depth-normal", type=float, default=0.0, help="stage 1's depth-normal weight (paper: 0.05)")
+    ap.add_argument("--sh-degree", type=int, default=None, help="view-dependent SH colour of this degree (stage 1: 3)")
     ap.add_argument("--lowpass", nargs="+", default=["2dgs", "coverage"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--layer-px", type=float, default=0.0, help="layered compositing this many pixel footprints deep (0 = sort order)")
