@@ -69,13 +69,6 @@ def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor
     return torch.linalg.cross(tu, tv), torch.linalg.cross(tv, tw), torch.linalg.cross(tw, tu)
 
 
-def screen_jacobian(T: Tensor, xc: Tensor, yc: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """J = d(pixel)/d(u, v) at the surfel centre, entries (j00, j01, j10, j11) [N] each."""
-    w = T[:, 2, 2]
-    return ((T[:, 0, 0] - xc * T[:, 2, 0]) / w, (T[:, 0, 1] - xc * T[:, 2, 1]) / w,
-            (T[:, 1, 0] - yc * T[:, 2, 0]) / w, (T[:, 1, 1] - yc * T[:, 2, 1]) / w)
-
-
 def filter_offset(T: Tensor, xc: Tensor, yc: Tensor, lowpass: str) -> Tensor:
     """[N] exponent offset -2 ln k of the low-pass branch (rho_filter = 2|d|² + offset): 0 for "2dgs",
     ln det(Σ + sI) - ln det Σ for "coverage", NO_FILTER_OFFSET for "none" (see the module docstring)."""
@@ -83,21 +76,15 @@ def filter_offset(T: Tensor, xc: Tensor, yc: Tensor, lowpass: str) -> Tensor:
         return torch.zeros_like(xc)
     if lowpass == "none":
         return torch.full_like(xc, NO_FILTER_OFFSET)
-    j00, j01, j10, j11 = screen_jacobian(T, xc, yc)
+    w = T[:, 2, 2]
+    j00 = (T[:, 0, 0] - xc * T[:, 2, 0]) / w
+    j01 = (T[:, 0, 1] - xc * T[:, 2, 1]) / w
+    j10 = (T[:, 1, 0] - yc * T[:, 2, 0]) / w
+    j11 = (T[:, 1, 1] - yc * T[:, 2, 1]) / w
     det_sigma = (j00 * j11 - j01 * j10) ** 2
     trace = j00 * j00 + j01 * j01 + j10 * j10 + j11 * j11
     s = FILTER_VARIANCE
     return torch.log(det_sigma + s * trace + s * s) - torch.log(det_sigma + MIN_FOOTPRINT)
-
-
-def largest_screen_std(T: Tensor, xc: Tensor, yc: Tensor) -> Tensor:
-    """[N] the surfel's largest screen-space standard deviation in pixels, sqrt(λ_max(J Jᵀ)).
-
-    Below sqrt(FILTER_VARIANCE) = 1/√2 px, 2DGS's filter wins at every pixel (u² + v² >= |d|²/λ_max
-    > 2|d|²), so under lowpass "2dgs" such a surfel gets no ray–splat gradient at all."""
-    j00, j01, j10, j11 = screen_jacobian(T, xc, yc)
-    a, b, c = j00 * j00 + j01 * j01, j00 * j10 + j01 * j11, j10 * j10 + j11 * j11
-    return ((a + c) / 2 + (((a - c) / 2) ** 2 + b * b).sqrt()).sqrt()
 
 
 def surfel_bounds(T: Tensor, opacities: Tensor, offset: Tensor, width: int, height: int) -> tuple[Tensor, Tensor]:

@@ -21,9 +21,6 @@ import torch
 from torch import Tensor, nn
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
-from rasterizer_cuda.reference.surfel_math import FILTER_VARIANCE
-
-FILTER_STD_PX = float(np.sqrt(FILTER_VARIANCE))  # 2DGS's screen filter exp(-|d|²): std 1/√2 px
 
 
 @dataclass(frozen=True)
@@ -97,21 +94,11 @@ class DensityStats(nn.Module):
         self.grad_sum = torch.zeros(n, device=self.grad_sum.device)
         self.count = torch.zeros(n, device=self.count.device)
 
-    def accumulate(self, means2d_grad: Tensor, radii: Tensor, width: int, height: int,
-                   screen_std: Optional[Tensor] = None) -> None:
-        """Add the NDC-space gradient norm (pixel gradient × (W/2, H/2)) of the visible surfels.
-
-        `screen_std` [N] (largest screen-space std in pixels): surfels below 2DGS's filter size
-        (1/√2 px) count with a zero gradient, as under 2DGS's filter, which covers every pixel they
-        touch and so leaves them no ray–splat gradient (`largest_screen_std`). Under lowpass "2dgs"
-        this changes nothing; without the filter it keeps sub-pixel surfels, whose ray–splat
-        gradients are large, from being cloned without end."""
+    def accumulate(self, means2d_grad: Tensor, radii: Tensor, width: int, height: int) -> None:
+        """Add the NDC-space gradient norm (pixel gradient × (W/2, H/2)) of the visible surfels."""
         vis = radii > 0
         ndc = means2d_grad * torch.tensor([width / 2.0, height / 2.0], dtype=means2d_grad.dtype, device=means2d_grad.device)
-        norm = ndc.norm(dim=-1)
-        if screen_std is not None:
-            norm = torch.where(screen_std >= FILTER_STD_PX, norm, torch.zeros_like(norm))
-        self.grad_sum[vis] += norm[vis].to(self.grad_sum)
+        self.grad_sum[vis] += ndc[vis].norm(dim=-1).to(self.grad_sum)
         self.count[vis] += 1
 
 

@@ -27,7 +27,6 @@ from nerfstudio.utils.rich_utils import CONSOLE
 from torch import Tensor, nn
 
 from rasterizer_cuda import normal_from_depth, rasterize_surfels
-from rasterizer_cuda.reference.surfel_math import largest_screen_std, projected_center, surfel_transform
 from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
@@ -243,10 +242,10 @@ class Sugar2DModel(Model):
         s = self.schedule
         if last is None or step >= s.densify_until:
             return
-        means2d, radii, screen_std, width, height = last
+        means2d, radii, width, height = last
         with torch.no_grad():
             if means2d.grad is not None and len(radii) == self.num_points:
-                self.density_stats.accumulate(means2d.grad, radii, width, height, screen_std)
+                self.density_stats.accumulate(means2d.grad, radii, width, height)
             if step > s.densify_from and step % s.densify_interval == 0:
                 last_reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)  # before this step
                 paused = last_reset > 0 and step - last_reset < self.config.density.reset_prune_pause
@@ -316,10 +315,7 @@ class Sugar2DModel(Model):
         if not (self.training and torch.is_grad_enabled()):  # display images: eval, viewer; not read by the losses
             outputs.update(normal=_normal_image(out.normal.detach()), depth_normal=_normal_image(depth_normal.detach()))
         if self.training:
-            with torch.no_grad():
-                T, _ = surfel_transform(p["means"], p["quats"], torch.exp(p["scales"]), viewmat, K)
-                screen_std = largest_screen_std(T, *projected_center(T))
-            self._last_render = (out.means2d, out.radii, screen_std, width, height)
+            self._last_render = (out.means2d, out.radii, width, height)
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
                            background=background)
         return outputs
