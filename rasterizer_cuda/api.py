@@ -56,7 +56,8 @@ def _on_host(host: TileFn, device: torch.device) -> TileFn:
 
     def tiles(*args, **kwargs):
         moved = [a.cpu() if isinstance(a, Tensor) else a for a in args]
-        return tuple(o.to(device) for o in host(*moved, **kwargs))
+        moved_kwargs = {k: v.cpu() if isinstance(v, Tensor) else v for k, v in kwargs.items()}
+        return tuple(o.to(device) for o in host(*moved, **moved_kwargs))
 
     return tiles
 

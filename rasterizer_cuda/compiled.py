@@ -7,7 +7,7 @@ backward; csrc/preprocess_math.h mirrors the reference's *_math.py function for 
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Optional
 
 import torch
 from torch import Tensor
@@ -48,11 +48,12 @@ class _RasterizeTiles(torch.autograd.Function):
     @staticmethod
     def forward(ctx, module, kind: int, tile_size: int, poison: bool, center: Tensor, opacities: Tensor,
                 pair_params: Tensor, feats: Tensor, box: Tensor, visible: Tensor, depth: Tensor, width: int,
-                height: int, near: float, far: float, layer_tolerance: float):
+                height: int, near: float, far: float, layer_tolerance: float, screen_planes: Optional[Tensor]):
         image, aux, last, median_pos, sorted_ids, ranges, on_screen, meta = module.rasterize_forward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), box.detach(), visible,
             depth.detach().float(), kind, width, height, near, far, tile_size, poison, layer_tolerance)
         ctx.module, ctx.kind, ctx.size, ctx.layer_tolerance = module, kind, (width, height, near, far), layer_tolerance
+        ctx.planes = screen_planes is not None
         ctx.save_for_backward(center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta)
         ctx.mark_non_differentiable(on_screen)
         return image, on_screen
@@ -61,11 +62,12 @@ class _RasterizeTiles(torch.autograd.Function):
     def backward(ctx, grad_image: Tensor, _grad_on_screen):
         center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta = ctx.saved_tensors
         width, height, near, far = ctx.size
-        g_center, g_opacity, g_params, g_feats = ctx.module.rasterize_backward(
+        g_center, g_opacity, g_params, g_feats, g_planes = ctx.module.rasterize_backward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), ctx.kind, width, height, near,
-            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), ctx.layer_tolerance)
+            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), ctx.layer_tolerance,
+            ctx.planes)
         return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None,
-                None)
+                None, g_planes if ctx.planes else None)
 
 
 def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[Tensor, Tensor]]:
@@ -76,11 +78,12 @@ def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[T
 
     def rasterize_tiles(center: Tensor, opacities: Tensor, pair_params: Tensor, feats: Tensor, box: Tensor,
                         visible: Tensor, depth: Tensor, kind: str, width: int, height: int, near: float,
-                        far: float, layer_tolerance: float = 0.0) -> tuple[Tensor, Tensor]:
+                        far: float, layer_tolerance: float = 0.0,
+                        screen_planes: Optional[Tensor] = None) -> tuple[Tensor, Tensor]:
         try:
             return _RasterizeTiles.apply(module, KINDS[kind], tile_size, poison, center, opacities, pair_params, feats,
                                          box.double(), visible, depth, width, height, float(near), float(far),
-                                         float(layer_tolerance))
+                                         float(layer_tolerance), screen_planes)
         except RuntimeError as exc:
             if backend == "cuda" and _is_launch_failure(exc):
                 raise launch_error(exc, center.device) from exc
@@ -95,7 +98,9 @@ LOWPASS_CODES = {"2dgs": 0, "coverage": 1, "none": 2}
 class _Preprocess(torch.autograd.Function):
     """The fused per-splat preprocessing (csrc/preprocess_math.h): centres, pair parameters,
     features (colours + camera-facing normals) and opacities (differentiable), boxes, visibility,
-    sort depths and radii (not). `screen_offset` (zeros) receives 2DGS's densification gradient."""
+    sort depths and radii (not), and the zero screen planes (differentiable) whose gradient, from the
+    tiles, gives `screen_offset` 2DGS's densification gradient (reference: surfel_math.screen_planes;
+    under lowpass "2dgs" the pair parameters' own A, B, C gradient is that, so the tiles skip it)."""
 
     @staticmethod
     def forward(ctx, module, config: tuple, means: Tensor, quats: Tensor, scales: Tensor, opacities: Tensor,
@@ -105,18 +110,24 @@ class _Preprocess(torch.autograd.Function):
         ctx.module, ctx.config = module, config
         ctx.save_for_backward(*inputs)
         ctx.mark_non_differentiable(*outputs[4:])
-        return tuple(outputs)
+        planes = torch.zeros(means.shape[0], 9, dtype=means.dtype, device=means.device)  # surfel_math.screen_planes
+        return (*outputs, planes)
 
     @staticmethod
-    def backward(ctx, g_center, g_params, g_feats, g_opacity, *_):
+    def backward(ctx, g_center, g_params, g_feats, g_opacity, _box, _visible, _depth, _radius, g_planes):
         saved = ctx.saved_tensors
         means = saved[0]
         n = means.shape[0]
         fill = lambda g, *shape: torch.zeros(shape, dtype=means.dtype, device=means.device) if g is None else g  # noqa: E731
         nf = (3 if ctx.config[1] >= 0 else saved[4].shape[1]) + 3
         q = 13 if ctx.config[0] == 0 else 4
-        grads = ctx.module.preprocess_backward(*saved, *ctx.config, fill(g_center, n, 2), fill(g_params, n, q),
-                                               fill(g_feats, n, nf), fill(g_opacity, n))
+        g_params = fill(g_params, n, q)
+        if ctx.config[0] == 0 and ctx.config[6] == LOWPASS_CODES["2dgs"]:
+            # under 2DGS's filter every pair that uses A, B, C is one the screen planes count, so
+            # render_surfels does not give the tiles the planes: their gradient is A, B, C's
+            g_planes = g_params[:, :9]
+        grads = ctx.module.preprocess_backward(*saved, *ctx.config, fill(g_center, n, 2), g_params,
+                                               fill(g_feats, n, nf), fill(g_opacity, n), fill(g_planes, n, 9))
         g_means, g_quats, g_scales, g_opacities, g_colors, g_screen = grads
         return None, None, g_means, g_quats, g_scales, g_opacities, g_colors, g_screen, None, None
 
@@ -144,10 +155,12 @@ def render_surfels(backend: str, means: Tensor, quats: Tensor, scales: Tensor, o
 
     screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device,
                                 requires_grad=torch.is_grad_enabled())
-    center, params, feats, opac, box, visible, depth, radius = _preprocess(
+    center, params, feats, opac, box, visible, depth, radius, planes = _preprocess(
         backend, "surfel", means, quats, scales, opacities, colors, sh_degree, screen_offset, viewmat, K, width,
         height, near, far, lowpass=lowpass)
-    image, on_screen = tiles(center, opac, params, feats, box, visible, depth, "surfel", width, height, near, far)
+    extra = {} if lowpass == "2dgs" else {"screen_planes": planes}
+    image, on_screen = tiles(center, opac, params, feats, box, visible, depth, "surfel", width, height, near, far,
+                             **extra)
     out = _finish(image, feats.shape[1] - 3, background)
     out["radii"] = radius * on_screen
     out["means2d"] = screen_offset
@@ -162,7 +175,7 @@ def render_gaussians(backend: str, means: Tensor, quats: Tensor, scales: Tensor,
     from .reference.rasterize import _finish
 
     screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device)
-    center, params, feats, opac, box, visible, depth, radius = _preprocess(
+    center, params, feats, opac, box, visible, depth, radius, _planes = _preprocess(
         backend, "gaussian", means, quats, scales, opacities, colors, sh_degree, screen_offset, viewmat, K, width,
         height, near, far, eps2d=eps2d, antialiased=antialiased)
     image, on_screen = tiles(center, opac, params, feats, box, visible, depth, "gaussian", width, height, near, far)

@@ -129,16 +129,18 @@ def test_cuda_layered_gaussians_match_reference(n, width, height, where):
     _compare(_gaussians_layered, GAUSSIAN_OUTPUTS, n, width, height, where, seed=n % 79, tag="gaussians layered")
 
 
-def test_cuda_densification_gradient_matches_reference():
+@pytest.mark.parametrize("lowpass", ["2dgs", "none"])
+def test_cuda_densification_gradient_matches_reference(lowpass):
     scene = _scene(5000, 3, 256, False)
     viewmat, K = _view("outside", 256, 192)
     grads = []
     for backend, cast in (("torch", torch.float64), ("cuda", torch.float32)):
-        out = _surfels([t.to(cast) for t in scene], viewmat.to(cast), K.to(cast), 256, 192, backend)
+        out = rasterize_surfels(*[t.to(cast) for t in scene], viewmat.to(cast), K.to(cast), 256, 192, near=0.2,
+                                far=100.0, backend=backend, lowpass=lowpass)
         (out.rgb.square().sum() + out.depth_expected.sum()).backward()
         grads.append(out.means2d.grad.double())
     err = float((grads[0] - grads[1]).norm() / grads[0].norm())
-    _record("surfels grad means2d", err)
+    _record(f"surfels {lowpass} grad means2d", err)
     assert err < 1e-3
 
 

@@ -88,13 +88,15 @@ def test_host_surfels_float32_within_kernel_tolerance(lowpass):
     _compare(scene, _cameras(torch.float32)[0], render, SURFEL_OUTPUTS, torch.float32, 1e-4, 1e-3)
 
 
-def test_host_surfels_sh_colours_and_densification_gradient():
+@pytest.mark.parametrize("lowpass,layer_tolerance", [("2dgs", 0.0), ("none", 0.0), ("coverage", 0.05), ("none", 0.05)])
+def test_host_surfels_sh_colours_and_densification_gradient(lowpass, layer_tolerance):
     means, quats, scales, opac, _ = random_scene(200, 4)
     sh = torch.randn(200, 4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1)) * 0.3
     view = _cameras(torch.float64)[0]
     grads = []
     for backend in ("torch", "host"):
-        out = _render_surfels((means, quats, scales, opac, sh), view, backend, sh=True)
+        out = _render_surfels((means, quats, scales, opac, sh), view, backend, sh=True, lowpass=lowpass,
+                              layer_tolerance=layer_tolerance)
         out.means2d.retain_grad()
         (out.rgb.square().sum() + out.depth_expected.sum()).backward()
         grads.append((out.rgb.detach(), out.means2d.grad))

@@ -16,6 +16,7 @@ from rasterizer_cuda import normal_from_depth
 rasterize_surfels = functools.partial(rasterizer_cuda.rasterize_surfels, backend="torch")
 rasterize_gaussians = functools.partial(rasterizer_cuda.rasterize_gaussians, backend="torch")
 from rasterizer_cuda.reference.common import quat_to_rotmat
+from rasterizer_cuda.reference.surfel_math import projected_center, surfel_transform
 
 
 def camera(f: float = 40.0, w: int = 24, h: int = 20, dtype=torch.float64):
@@ -299,6 +300,42 @@ def test_screen_gradient_is_densification_gradient():
     loss2 = (r2.rgb * torch.linspace(0, 1, w, dtype=torch.float64)[None, :, None]).sum()
     assert r.means2d.grad[0, 0].item() == pytest.approx(((loss2 - loss) / delta).item(), rel=1e-4)
     assert r.radii[0] > 0
+
+
+@pytest.mark.parametrize("lowpass", ["none", "coverage"])
+def test_densification_gradient_counts_only_2dgs_ray_splat_pixels(lowpass):
+    """means2d.grad is 2DGS's statistic whatever the filter: a surfel smaller than 2DGS's filter on both
+    screen axes gets (almost) none, as under 2DGS's filter, where without this rule its unfiltered
+    ray-splat gradient is the largest of all (densification ran away); a large surfel's is its
+    screen-translation gradient (test above) under every filter."""
+    g = torch.Generator().manual_seed(0)
+    n = 3000
+    means = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * 2
+    means[:, 2] += 3
+    quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
+    scales = torch.exp(torch.empty(n, 2, dtype=torch.float64).uniform_(math.log(5e-4), math.log(2e-2), generator=g))
+    opac = 0.2 + 0.7 * torch.rand(n, generator=g, dtype=torch.float64)
+    colors = torch.rand(n, 3, generator=g, dtype=torch.float64)
+    K = torch.tensor([[180.0, 0, 100], [0, 180.0, 75], [0, 0, 1]], dtype=torch.float64)
+    view = torch.eye(4, dtype=torch.float64)
+    target = torch.rand(150, 200, 3, generator=g, dtype=torch.float64)
+    T, _ = surfel_transform(means, quats, scales, view, K)
+    xc, yc = projected_center(T)
+    w = T[:, 2, 2]
+    J = torch.stack([(T[:, 0, 0] - xc * T[:, 2, 0]) / w, (T[:, 0, 1] - xc * T[:, 2, 1]) / w,
+                     (T[:, 1, 0] - yc * T[:, 2, 0]) / w, (T[:, 1, 1] - yc * T[:, 2, 1]) / w], -1).reshape(-1, 2, 2)
+    largest = torch.linalg.eigvalsh(J @ J.transpose(1, 2))[:, 1].sqrt()
+    grads = {}
+    for mode in ("2dgs", lowpass):
+        out = rasterize_surfels(means, quats, scales, opac, colors, view, K, 200, 150, near=0.2, far=100.0, lowpass=mode)
+        (out.rgb - target).abs().sum().backward()
+        grads[mode] = (out.means2d.grad.norm(dim=-1), out.radii > 0)
+    small = grads["2dgs"][1] & grads[lowpass][1] & (largest < 0.6)
+    large = grads["2dgs"][1] & grads[lowpass][1] & (largest > 0.8)
+    assert small.sum() > 300 and large.sum() > 50
+    for mode in ("2dgs", lowpass):
+        grad = grads[mode][0]
+        assert float(grad[small].mean()) < 0.02 * float(grad[large].mean()), mode
 
 
 def rotation_about(axis, angle):

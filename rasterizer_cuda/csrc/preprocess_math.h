@@ -361,38 +361,44 @@ template <typename T> R2D_HD void cross3_add(const T* a, const T* b, T* out) {
     out[2] += a[0] * b[1] - a[1] * b[0];
 }
 
-// surfel_math.intersection_planes (screen offset zero): params[0:9] = A, B, C with
+// The rows tu' = T_u - xc T_w and tv' = T_v - yc T_w.
+template <typename T> R2D_HD void centred_rows(const T* Tm, T xc, T yc, T* tu, T* tv) {
+    for (int k = 0; k < 3; ++k) {
+        tu[k] = Tm[k] - xc * Tm[6 + k];
+        tv[k] = Tm[3 + k] - yc * Tm[6 + k];
+    }
+}
+
+// surfel_math.intersection_planes: params[0:9] = A, B, C with
 // tu' = T_u - xc T_w, tv' = T_v - yc T_w, A = tu' x tv', B = tv' x T_w, C = T_w x tu'.
 template <typename T> R2D_HD void intersection_planes(const T* Tm, T xc, T yc, T* params) {
     T tu[3], tv[3];
     const T* tw = Tm + 6;
-    for (int k = 0; k < 3; ++k) {
-        tu[k] = Tm[k] - xc * tw[k];
-        tv[k] = Tm[3 + k] - yc * tw[k];
-    }
+    centred_rows(Tm, xc, yc, tu, tv);
     cross3(tu, tv, params);
     cross3(tv, tw, params + 3);
     cross3(tw, tu, params + 6);
 }
 
-// dL/dT, dL/dxc, dL/dyc (added) and dL/d(screen offset) (2DGS's densification gradient, written) of
-// dL/d(A, B, C) = g_params[0:9]. The screen offset enters tu'.z and tv'.z as T_w.z * offset.
+// The cross-product vjp of (A, B, C) = (tu' x tv', tv' x T_w, T_w x tu'): dL/dtu', dL/dtv', dL/dT_w
+// (added) of dL/d(A, B, C) = g[0:9].
 template <typename T>
-R2D_HD void intersection_planes_vjp(const T* Tm, T xc, T yc, const T* g_params, T* g_T, T& g_xc, T& g_yc,
-                                    T* g_screen) {
+R2D_HD void planes_vjp(const T* tu, const T* tv, const T* tw, const T* g, T* g_tu, T* g_tv, T* g_tw) {
+    cross3_add(tv, g, g_tu);  // A = tu x tv
+    cross3_add(g, tu, g_tv);
+    cross3_add(tw, g + 3, g_tv);  // B = tv x tw
+    cross3_add(g + 3, tv, g_tw);
+    cross3_add(tu, g + 6, g_tw);  // C = tw x tu
+    cross3_add(g + 6, tw, g_tu);
+}
+
+// dL/dT, dL/dxc, dL/dyc (added) of dL/d(A, B, C) = g_params[0:9].
+template <typename T>
+R2D_HD void intersection_planes_vjp(const T* Tm, T xc, T yc, const T* g_params, T* g_T, T& g_xc, T& g_yc) {
     T tu[3], tv[3], g_tu[3] = {T(0), T(0), T(0)}, g_tv[3] = {T(0), T(0), T(0)}, g_tw[3] = {T(0), T(0), T(0)};
     const T* tw = Tm + 6;
-    for (int k = 0; k < 3; ++k) {
-        tu[k] = Tm[k] - xc * tw[k];
-        tv[k] = Tm[3 + k] - yc * tw[k];
-    }
-    const T *gA = g_params, *gB = g_params + 3, *gC = g_params + 6;
-    cross3_add(tv, gA, g_tu);  // A = tu x tv
-    cross3_add(gA, tu, g_tv);
-    cross3_add(tw, gB, g_tv);  // B = tv x tw
-    cross3_add(gB, tv, g_tw);
-    cross3_add(tu, gC, g_tw);  // C = tw x tu
-    cross3_add(gC, tw, g_tu);
+    centred_rows(Tm, xc, yc, tu, tv);
+    planes_vjp(tu, tv, tw, g_params, g_tu, g_tv, g_tw);
     for (int k = 0; k < 3; ++k) {
         g_T[k] += g_tu[k];
         g_T[3 + k] += g_tv[k];
@@ -400,8 +406,16 @@ R2D_HD void intersection_planes_vjp(const T* Tm, T xc, T yc, const T* g_params, 
     }
     g_xc -= g_tu[0] * tw[0] + g_tu[1] * tw[1] + g_tu[2] * tw[2];
     g_yc -= g_tv[0] * tw[0] + g_tv[1] * tw[1] + g_tv[2] * tw[2];
-    g_screen[0] = tw[2] * g_tu[2];
-    g_screen[1] = tw[2] * g_tv[2];
+}
+
+// surfel_math.screen_planes' backward: dL/d(screen offset) (written), 2DGS's densification gradient,
+// from the gradient of the zero planes g_planes[0:9]; the offset moves tu'.z and tv'.z by T_w.z each.
+template <typename T> R2D_HD void screen_planes_vjp(const T* Tm, T xc, T yc, const T* g_planes, T* g_screen) {
+    T tu[3], tv[3], g_tu[3] = {T(0), T(0), T(0)}, g_tv[3] = {T(0), T(0), T(0)}, g_tw[3] = {T(0), T(0), T(0)};
+    centred_rows(Tm, xc, yc, tu, tv);
+    planes_vjp(tu, tv, Tm + 6, g_planes, g_tu, g_tv, g_tw);
+    g_screen[0] = Tm[8] * g_tu[2];
+    g_screen[1] = Tm[8] * g_tv[2];
 }
 
 // surfel_math.surfel_bounds, in double: the screen box (xmin, xmax, ymin, ymax) of the ellipse
@@ -485,12 +499,13 @@ R2D_HD void surfel_preprocess(const View<T>& v, const T* mean, const T* quat, co
     for (int k = 0; k < 3; ++k) out.normal[k] = n[k] * sign;
 }
 
-// The backward of surfel_preprocess: dL/dmean, dL/dquat, dL/dscale (written) and the screen-offset
-// gradient from dL/dcenter, dL/dparams and dL/dnormal (the colour's is splat_colors_vjp's).
+// The backward of surfel_preprocess: dL/dmean, dL/dquat, dL/dscale (written) from dL/dcenter,
+// dL/dparams and dL/dnormal (the colour's is splat_colors_vjp's), and the screen-offset gradient
+// from the gradient of the zero screen planes.
 template <typename T>
 R2D_HD void surfel_preprocess_vjp(const View<T>& v, const T* mean, const T* quat, const T* scale, T opacity, T near,
                                   T far, Lowpass mode, const T* g_center, const T* g_params, const T* g_normal,
-                                  T* g_mean, T* g_quat, T* g_scale, T* g_screen) {
+                                  const T* g_planes, T* g_mean, T* g_quat, T* g_scale, T* g_screen) {
     T Tm[9], R[9];
     surfel_transform(v, mean, quat, scale, Tm, R);
     const bool visible = Tm[8] > near && Tm[8] < far && opacity > T(ALPHA_THRESHOLD);
@@ -500,7 +515,8 @@ R2D_HD void surfel_preprocess_vjp(const View<T>& v, const T* mean, const T* quat
     projected_center(Tm, xc, yc);
     T g_T[9] = {T(0), T(0), T(0), T(0), T(0), T(0), T(0), T(0), T(0)};
     T g_xc = g_center[0], g_yc = g_center[1];
-    intersection_planes_vjp(Tm, xc, yc, g_params, g_T, g_xc, g_yc, g_screen);
+    intersection_planes_vjp(Tm, xc, yc, g_params, g_T, g_xc, g_yc);
+    screen_planes_vjp(Tm, xc, yc, g_planes, g_screen);
     for (int k = 0; k < 3; ++k) g_T[6 + k] += g_params[9 + k];
     filter_offset_vjp(Tm, xc, yc, mode, g_params[12], g_T, g_xc, g_yc);
     projected_center_vjp(Tm, g_xc, g_yc, g_T);
@@ -761,7 +777,7 @@ template <typename T> struct PreprocessArgs {
     double* box;
     bool* visible;
     int64_t* radius;
-    const T *g_center, *g_params, *g_feats, *g_opacity_out;  // backward
+    const T *g_center, *g_params, *g_feats, *g_opacity_out, *g_planes;  // backward
     T *g_means, *g_quats, *g_scales, *g_opacities, *g_colors, *g_screen;
 };
 
@@ -808,8 +824,9 @@ template <typename T> R2D_HD void preprocess_splat_vjp(const PreprocessArgs<T>& 
     T* g_mean = a.g_means + 3 * i;
     if (a.kind == Kind::Surfel) {
         surfel_preprocess_vjp(v, mean, a.quats + 4 * i, a.scales + 2 * i, a.opacities[i], a.near, a.far, a.lowpass,
-                              a.g_center + 2 * i, a.g_params + SURFEL_PARAMS * i, g_normal, g_mean, a.g_quats + 4 * i,
-                              a.g_scales + 2 * i, a.g_screen + 2 * i);
+                              a.g_center + 2 * i, a.g_params + SURFEL_PARAMS * i, g_normal,
+                              a.g_planes + PLANE_PARAMS * i, g_mean, a.g_quats + 4 * i, a.g_scales + 2 * i,
+                              a.g_screen + 2 * i);
         a.g_opacities[i] = a.g_opacity_out[i];
     } else {
         gaussian_preprocess_vjp(v, mean, a.quats + 4 * i, a.scales + 3 * i, a.opacities[i], a.eps2d, a.antialiased,

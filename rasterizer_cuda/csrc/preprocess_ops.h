@@ -126,13 +126,14 @@ std::vector<torch::Tensor> preprocess_forward_op(torch::Tensor means, torch::Ten
 }
 
 // Backward: [g_means, g_quats, g_scales, g_opacities, g_colors, g_screen [N,2] (surfels: 2DGS's
-// densification gradient; zeros for Gaussians)] from the gradients of the forward's first four outputs.
+// densification gradient; zeros for Gaussians)] from the gradients of the forward's first four outputs
+// and of the zero screen planes [N,9] (surfel_math.screen_planes; unused for Gaussians).
 template <typename T, typename Loop>
 std::vector<torch::Tensor> preprocess_backward_op(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
                                                   torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
                                                   torch::Tensor K, const PreprocessConfig& c, torch::Tensor g_center,
                                                   torch::Tensor g_params, torch::Tensor g_feats,
-                                                  torch::Tensor g_opacity, const Loop& loop) {
+                                                  torch::Tensor g_opacity, torch::Tensor g_planes, const Loop& loop) {
     check_preprocess(means, quats, scales, opacities, colors, viewmat, K, c);
     means = means.contiguous();
     quats = quats.contiguous();
@@ -147,12 +148,14 @@ std::vector<torch::Tensor> preprocess_backward_op(torch::Tensor means, torch::Te
     check_shape(g_params, {n, c.kind == 0 ? SURFEL_PARAMS : GAUSSIAN_PARAMS}, "grad of pair params");
     check_shape(g_feats, {n, a.nf}, "grad of feats");
     check_shape(g_opacity, {n}, "grad of opacities");
-    const torch::Tensor* grads[] = {&g_center, &g_params, &g_feats, &g_opacity};
+    check_shape(g_planes, {n, PLANE_PARAMS}, "grad of screen planes");
+    const torch::Tensor* grads[] = {&g_center, &g_params, &g_feats, &g_opacity, &g_planes};
     for (const torch::Tensor* g : grads) check_same(*g, means, "a gradient");
     g_center = g_center.contiguous();
     g_params = g_params.contiguous();
     g_feats = g_feats.contiguous();
     g_opacity = g_opacity.contiguous();
+    g_planes = g_planes.contiguous();
     auto g_means = torch::zeros_like(means), g_quats = torch::zeros_like(quats), g_scales = torch::zeros_like(scales);
     auto g_opacities = torch::zeros_like(opacities), g_colors = torch::zeros_like(colors);
     auto g_screen = torch::zeros({n, 2}, means.options());
@@ -160,6 +163,7 @@ std::vector<torch::Tensor> preprocess_backward_op(torch::Tensor means, torch::Te
     a.g_params = g_params.data_ptr<T>();
     a.g_feats = g_feats.data_ptr<T>();
     a.g_opacity_out = g_opacity.data_ptr<T>();
+    a.g_planes = g_planes.data_ptr<T>();
     a.g_means = g_means.data_ptr<T>();
     a.g_quats = g_quats.data_ptr<T>();
     a.g_scales = g_scales.data_ptr<T>();

@@ -154,11 +154,13 @@ __device__ __forceinline__ float warp_sum(float v) {
     return v;
 }
 
-// Sums one splat's gradients over the warp with shuffles and adds them once per warp.
+// Sums one splat's gradients over the warp with shuffles and adds them once per warp (the screen
+// planes' too when g_planes is not null).
 template <int Q, int CAP>
 __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, float g_dy, float g_o, float* gq,
-                                                float* gf, float* __restrict__ g_center, float* __restrict__ g_opacity,
-                                                float* __restrict__ g_params, float* __restrict__ g_feats) {
+                                                float* gf, float* gpl, float* __restrict__ g_center,
+                                                float* __restrict__ g_opacity, float* __restrict__ g_params,
+                                                float* __restrict__ g_feats, float* __restrict__ g_planes) {
     g_dx = warp_sum(g_dx);
     g_dy = warp_sum(g_dy);
     g_o = warp_sum(g_o);
@@ -167,6 +169,10 @@ __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, f
 #pragma unroll
     for (int c = 0; c < CAP; ++c)
         if (c < nf) gf[c] = warp_sum(gf[c]);
+    if (g_planes != nullptr) {
+#pragma unroll
+        for (int c = 0; c < PLANE_PARAMS; ++c) gpl[c] = warp_sum(gpl[c]);
+    }
     if (int(threadIdx.x) % 32 == 0) {
         atomicAdd(g_center + 2 * i, -g_dx);
         atomicAdd(g_center + 2 * i + 1, -g_dy);
@@ -176,6 +182,10 @@ __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, f
 #pragma unroll
         for (int c = 0; c < CAP; ++c)
             if (c < nf) atomicAdd(g_feats + int64_t(nf) * i + c, gf[c]);
+        if (g_planes != nullptr) {
+#pragma unroll
+            for (int c = 0; c < PLANE_PARAMS; ++c) atomicAdd(g_planes + int64_t(PLANE_PARAMS) * i + c, gpl[c]);
+        }
     }
 }
 
@@ -183,15 +193,16 @@ __device__ __forceinline__ void add_splat_grads(int32_t i, int nf, float g_dx, f
 // through shared memory: for each splat at k <= my_last with alpha > 0 at this pixel,
 // vjp(f, k, alpha, z, g_alpha, g_z, g_f) gives the compositing gradients (f: the splat's features
 // in global memory; returns false where they are all zero), which go through splat_alpha and
-// rho_depth and are added once per warp (skipped when no lane of the warp has any). Every thread
-// of the block must call it.
+// rho_depth and are added once per warp (skipped when no lane of the warp has any); g_planes (null =
+// not wanted) gets the screen planes' share (surfel_rho_depth_vjp). Every thread of the block must call it.
 template <Kind K, int CAP, int Q, int B, typename Vjp>
 __device__ void backward_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int stop,
                               int my_last, bool inside, float pix_x, float pix_y, float near,
                               const float* __restrict__ center, const float* __restrict__ opacity,
                               const float* __restrict__ params, const float* __restrict__ feats, int nf,
                               float* __restrict__ g_center, float* __restrict__ g_opacity,
-                              float* __restrict__ g_params, float* __restrict__ g_feats, const Vjp& vjp) {
+                              float* __restrict__ g_params, float* __restrict__ g_feats, float* __restrict__ g_planes,
+                              const Vjp& vjp) {
     for (int batch_end = stop; batch_end > start; batch_end -= B) {
         const int batch_start = max(start, batch_end - B);
         __syncthreads();
@@ -200,9 +211,11 @@ __device__ void backward_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ s
         __syncthreads();
         for (int k = batch_end - 1; k >= batch_start; --k) {
             const int j = k - batch_start;
-            float gq[Q], gf[slots<CAP>()], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
+            float gq[Q], gf[slots<CAP>()], gpl[PLANE_PARAMS], g_o = 0.f, g_dx = 0.f, g_dy = 0.f;
 #pragma unroll
             for (int c = 0; c < Q; ++c) gq[c] = 0.f;
+#pragma unroll
+            for (int c = 0; c < PLANE_PARAMS; ++c) gpl[c] = 0.f;
 #pragma unroll
             for (int c = 0; c < slots<CAP>(); ++c) gf[c] = 0.f;
             bool active = inside && k <= my_last;
@@ -212,11 +225,14 @@ __device__ void backward_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ s
                 active = p.alpha > 0.f && vjp(feats + int64_t(nf) * b.id[j], k, p.alpha, p.z, g_alpha, g_z, gf);
                 if (active) {
                     splat_alpha_vjp(p.raw, b.opacity[j], p.clamped, g_alpha, g_o, g_rho);
-                    rho_depth_vjp<K>(b.params[j], p.dx, p.dy, p.use3d, g_rho, g_z, gq, g_dx, g_dy);
+                    // gpl always (a pointer chosen at run time would put it in local memory); it
+                    // is summed and added only when g_planes is wanted
+                    rho_depth_vjp<K>(b.params[j], p.dx, p.dy, p.use3d, g_rho, g_z, gq, g_dx, g_dy, gpl);
                 }
             }
             if (!__any_sync(0xffffffffu, active)) continue;
-            add_splat_grads<Q, CAP>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, g_center, g_opacity, g_params, g_feats);
+            add_splat_grads<Q, CAP>(b.id[j], nf, g_dx, g_dy, g_o, gq, gf, gpl, g_center, g_opacity, g_params, g_feats,
+                                    g_planes);
         }
     }
 }
@@ -231,7 +247,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
                 const float* __restrict__ image, const float* __restrict__ aux, const int32_t* __restrict__ last,
                 const int32_t* __restrict__ median_pos, const float* __restrict__ grad_image,
                 float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
-                float* __restrict__ g_feats) {
+                float* __restrict__ g_feats, float* __restrict__ g_planes) {
     constexpr int Q = params_of<K>(), B = batch_of<K>();
     __shared__ SplatBatch<Q, B> b;
     __shared__ int32_t s_block_last;
@@ -254,7 +270,7 @@ backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ 
     const int stop = s_block_last + 1;
 
     backward_list<K, CAP>(b, sorted, start, stop, my_last, inside, pix_x, pix_y, near, center, opacity, params, feats,
-                          nf, g_center, g_opacity, g_params, g_feats,
+                          nf, g_center, g_opacity, g_params, g_feats, g_planes,
                           [&](const float* f, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
                               composite_step_vjp(g, alpha, z, f, nf, k, near, far, g_alpha, g_z, gf);
                               return true;
@@ -337,7 +353,7 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
                         const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
                         int height, float near, float far, float front_scale, const float* __restrict__ grad_image,
                         float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
-                        float* __restrict__ g_feats) {
+                        float* __restrict__ g_feats, float* __restrict__ g_planes) {
     constexpr int Q = params_of<K>(), B = batch_of<K>();
     __shared__ SplatBatch<Q, B> b;
     const auto [tile, x, y, inside] = tile_pixel(tiles_x, width, height);
@@ -353,7 +369,7 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
     PixelGrad<float, 0> g;
     sort_grad_init(g, s, grad ? grad[nf + 2] : 0.f, grad ? grad[nf + 3] : 0.f);
     backward_list<K, CAP>(b, sorted, start, end, end - 1, inside, pix_x, pix_y, near, center, opacity, params, feats,
-                          nf, g_center, g_opacity, g_params, g_feats,
+                          nf, g_center, g_opacity, g_params, g_feats, g_planes,
                           [&](const float* f, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
                               bool contributes = layer_step_vjp(lg, alpha, z, f, nf, limit, k, g_alpha, g_z, gf);
                               if (k <= s.last) {
@@ -446,12 +462,12 @@ std::vector<torch::Tensor> preprocess_backward(torch::Tensor means, torch::Tenso
                                                torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
                                                int64_t height, double near, double far, int64_t lowpass, double eps2d,
                                                bool antialiased, torch::Tensor g_center, torch::Tensor g_params,
-                                               torch::Tensor g_feats, torch::Tensor g_opacity) {
+                                               torch::Tensor g_feats, torch::Tensor g_opacity, torch::Tensor g_planes) {
     check_cuda(means, "means", torch::kFloat32);
     const c10::cuda::CUDAGuard guard(means.device());
     const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
     return preprocess_backward_op<float>(means, quats, scales, opacities, colors, viewmat, K, c, g_center, g_params,
-                                         g_feats, g_opacity, preprocess_launch);
+                                         g_feats, g_opacity, g_planes, preprocess_launch);
 }
 
 std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor opacity, torch::Tensor params,
@@ -557,7 +573,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
-                                              double layer_tolerance) {
+                                              double layer_tolerance, bool planes) {
     check_inputs(center, opacity, params, feats, kind);
     const int64_t n_in = params.size(0), channels = feats.size(1) + 4;
     check_tensor(opacity, center, "opacities", torch::kFloat32, {n_in});
@@ -591,6 +607,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     auto g_opacity = torch::zeros_like(opacity);
     auto g_params = torch::zeros_like(params);
     auto g_feats = torch::zeros_like(feats);
+    TORCH_CHECK(!planes || kind == 0, "rasterizer_cuda: screen planes are for surfels");
+    auto g_planes = torch::zeros({planes ? n_in : int64_t(0), int64_t(PLANE_PARAMS)}, center.options());
+    float* g_planes_ptr = planes ? g_planes.data_ptr<float>() : nullptr;
     if (layer_tolerance > 0) {
         auto launch = R2D_PICK(backward_layered_kernel, kind, nf);
         launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
@@ -598,9 +617,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
             float(near), float(far), float(1.0 + layer_tolerance), grad_image.data_ptr<float>(),
             g_center.data_ptr<float>(), g_opacity.data_ptr<float>(), g_params.data_ptr<float>(),
-            g_feats.data_ptr<float>());
+            g_feats.data_ptr<float>(), g_planes_ptr);
         R2D_LAUNCH_CHECK();
-        return {g_center, g_opacity, g_params, g_feats};
+        return {g_center, g_opacity, g_params, g_feats, g_planes};
     }
     auto launch = R2D_PICK(backward_kernel, kind, nf);
     launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
@@ -608,9 +627,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
         opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
         float(near), float(far), image.data_ptr<float>(), aux.data_ptr<float>(), last.data_ptr<int32_t>(),
         median_pos.data_ptr<int32_t>(), grad_image.data_ptr<float>(), g_center.data_ptr<float>(),
-        g_opacity.data_ptr<float>(), g_params.data_ptr<float>(), g_feats.data_ptr<float>());
+        g_opacity.data_ptr<float>(), g_params.data_ptr<float>(), g_feats.data_ptr<float>(), g_planes_ptr);
     R2D_LAUNCH_CHECK();
-    return {g_center, g_opacity, g_params, g_feats};
+    return {g_center, g_opacity, g_params, g_feats, g_planes};
 }
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {

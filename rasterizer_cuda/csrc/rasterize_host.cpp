@@ -95,14 +95,17 @@ template <typename Fn> void for_each_pixel(int tiles_x, int tiles_y, int ts, int
     });
 }
 
-// Per-thread gradient rows [center 2, opacity, params q, feats nf] per splat: the CPU's stand-in
-// for the kernels' atomics, summed into the outputs at the end.
+// Per-thread gradient rows [center 2, opacity, params q, feats nf, planes 9 if wanted] per splat:
+// the CPU's stand-in for the kernels' atomics, summed into the outputs at the end.
 template <typename T> struct GradBuffers {
     int64_t n;
     int q, nf, stride;
+    bool planes;
     std::vector<std::vector<T>> rows;
 
-    GradBuffers(int64_t n_, int q_, int nf_) : n(n_), q(q_), nf(nf_), stride(3 + q_ + nf_), rows(at::get_num_threads()) {}
+    GradBuffers(int64_t n_, int q_, int nf_, bool planes_)
+        : n(n_), q(q_), nf(nf_), stride(3 + q_ + nf_ + (planes_ ? PLANE_PARAMS : 0)), planes(planes_),
+          rows(at::get_num_threads()) {}
 
     // The calling thread's row of splat i (the thread's buffer is allocated on first use).
     T* row(int32_t i) {
@@ -116,14 +119,15 @@ template <typename T> struct GradBuffers {
         T g_o, g_rho, g_dx, g_dy;
         splat_alpha_vjp(p.raw, opacity, p.clamped, g_alpha, g_o, g_rho);
         T* b = row(i);
-        rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy);
+        rho_depth_vjp<K>(params + int64_t(q) * i, p.dx, p.dy, p.use3d, g_rho, g_z, b + 3, g_dx, g_dy,
+                         planes ? b + 3 + q + nf : nullptr);
         b[0] -= g_dx;
         b[1] -= g_dy;
         b[2] += g_o;
         for (int k = 0; k < nf; ++k) b[3 + q + k] += g_f[k];
     }
 
-    void sum_into(T* g_center, T* g_opacity, T* g_params, T* g_feats) const {
+    void sum_into(T* g_center, T* g_opacity, T* g_params, T* g_feats, T* g_planes) const {
         for (const std::vector<T>& buf : rows) {
             if (buf.empty()) continue;
             for (int64_t i = 0; i < n; ++i) {
@@ -133,6 +137,8 @@ template <typename T> struct GradBuffers {
                 g_opacity[i] += b[2];
                 for (int k = 0; k < q; ++k) g_params[int64_t(q) * i + k] += b[3 + k];
                 for (int k = 0; k < nf; ++k) g_feats[int64_t(nf) * i + k] += b[3 + q + k];
+                if (planes)
+                    for (int k = 0; k < PLANE_PARAMS; ++k) g_planes[PLANE_PARAMS * i + k] += b[3 + q + nf + k];
             }
         }
     }
@@ -164,9 +170,9 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
                     const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
                     int height, T near, T far, const T* image, const T* aux, const int32_t* last,
                     const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
-                    T* g_feats) {
+                    T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
-    GradBuffers<T> grads(n, q, nf);
+    GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
     for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
         const int64_t pix = int64_t(y) * width + x;
         PixelGrad<T, MAX_FEATURES> g;
@@ -180,7 +186,7 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
             grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
         }
     });
-    grads.sum_into(g_center, g_opacity, g_params, g_feats);
+    grads.sum_into(g_center, g_opacity, g_params, g_feats, g_planes);
 }
 
 // composite.composite_layered over one pixel's list [begin, end): pass 1 finds the nearest hit depth
@@ -234,9 +240,9 @@ template <Kind K, typename T>
 void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
                             const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
                             int width, int height, T near, T far, T front_scale, const T* grad_image, T* g_center,
-                            T* g_opacity, T* g_params, T* g_feats) {
+                            T* g_opacity, T* g_params, T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
-    GradBuffers<T> grads(n, q, nf);
+    GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
     for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
         const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
         const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
@@ -267,7 +273,7 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
             grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
         }
     });
-    grads.sum_into(g_center, g_opacity, g_params, g_feats);
+    grads.sum_into(g_center, g_opacity, g_params, g_feats, g_planes);
 }
 
 void check_inputs(const torch::Tensor& center, const torch::Tensor& opacity, const torch::Tensor& params,
@@ -330,8 +336,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
-                                              double layer_tolerance) {
+                                              double layer_tolerance, bool planes) {
     check_inputs(center, opacity, params, feats, int(kind));
+    TORCH_CHECK(!planes || kind == 0, "rasterizer_cuda host: screen planes are for surfels");
     center = center.contiguous();
     opacity = opacity.contiguous();
     params = params.contiguous();
@@ -341,6 +348,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     auto g_opacity = torch::zeros_like(opacity);
     auto g_params = torch::zeros_like(params);
     auto g_feats = torch::zeros_like(feats);
+    auto g_planes = torch::zeros({planes ? center.size(0) : int64_t(0), int64_t(PLANE_PARAMS)}, center.options());
     const int64_t* m = meta.data_ptr<int64_t>();
     const int nf = int(feats.size(1));
     AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_backward_host", [&] {
@@ -351,7 +359,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
                feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
                grad_image.data_ptr<T>(), g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(),
-               g_feats.data_ptr<T>());
+               g_feats.data_ptr<T>(), planes ? g_planes.data_ptr<T>() : nullptr);
             return;
         }
         auto fn = kind == 0 ? backward_tiles<Kind::Surfel, T> : backward_tiles<Kind::Gaussian, T>;
@@ -359,9 +367,10 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
            center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)), feats.data_ptr<T>(),
            nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
            last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>(), grad_image.data_ptr<T>(),
-           g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(), g_feats.data_ptr<T>());
+           g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(), g_feats.data_ptr<T>(),
+           planes ? g_planes.data_ptr<T>() : nullptr);
     });
-    return {g_center, g_opacity, g_params, g_feats};
+    return {g_center, g_opacity, g_params, g_feats, g_planes};
 }
 
 // The fused per-splat preprocessing (preprocess_math.h) over all splats, in parallel.
@@ -396,13 +405,13 @@ std::vector<torch::Tensor> preprocess_backward(torch::Tensor means, torch::Tenso
                                                torch::Tensor K, int64_t kind, int64_t sh_degree, int64_t width,
                                                int64_t height, double near, double far, int64_t lowpass, double eps2d,
                                                bool antialiased, torch::Tensor g_center, torch::Tensor g_params,
-                                               torch::Tensor g_feats, torch::Tensor g_opacity) {
+                                               torch::Tensor g_feats, torch::Tensor g_opacity, torch::Tensor g_planes) {
     TORCH_CHECK(means.device().is_cpu(), "rasterizer_cuda host: means must be a CPU tensor");
     const PreprocessConfig c{kind, sh_degree, width, height, lowpass, near, far, eps2d, antialiased};
     std::vector<torch::Tensor> out;
     AT_DISPATCH_FLOATING_TYPES(means.scalar_type(), "preprocess_backward_host", [&] {
         out = preprocess_backward_op<scalar_t>(means, quats, scales, opacities, colors, viewmat, K, c, g_center,
-                                               g_params, g_feats, g_opacity, preprocess_loop<scalar_t>);
+                                               g_params, g_feats, g_opacity, g_planes, preprocess_loop<scalar_t>);
     });
     return out;
 }

@@ -23,6 +23,7 @@ constexpr int MAX_FEATURES = 16;                 // per-splat features (colour c
 constexpr int SMALL_FEATURES = 8;                // the CUDA kernels' register arrays: 8 slots when nf <= 8, else 16
 constexpr int SURFEL_PARAMS = 13;                // per-splat pair parameters (surfel: A, B, C, T_w, filter offset)
 constexpr int GAUSSIAN_PARAMS = 4;
+constexpr int PLANE_PARAMS = 9;                 // A, B, C of the surfel pair parameters (screen_planes)
 constexpr int TILE_SIZE = 16;                    // CUDA block = one 16x16 tile
 
 enum class Kind : int { Surfel = 0, Gaussian = 1 };
@@ -111,8 +112,12 @@ template <typename T> R2D_HD void surfel_rho_depth(const T* q, T dx, T dy, T& rh
 }
 
 // Vector-Jacobian product of surfel_rho_depth: adds dL/dparams to g_q and returns dL/d(dx, dy).
+// `g_planes` (null = not wanted): the A, B, C part of dL/dparams is also added to it where 2DGS's
+// filter (offset 0) would take the ray-splat branch, u²+v² <= 2|d|² (surfel_math.screen_planes:
+// 2DGS's densification gradient whatever filter renders).
 template <typename T>
-R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
+R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy,
+                                 T* g_planes = nullptr) {
     if (!use3d) {
         g_q[11] += g_z;
         g_q[12] += g_rho;
@@ -136,6 +141,14 @@ R2D_HD void surfel_rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T 
         g_q[k] += gp[k];
         g_q[3 + k] += dx * gp[k];
         g_q[6 + k] += dy * gp[k];
+    }
+    if (g_planes != nullptr && px * px + py * py <= T(2) * (dx * dx + dy * dy) * pz * pz) {
+#pragma unroll
+        for (int k = 0; k < 3; ++k) {
+            g_planes[k] += gp[k];
+            g_planes[3 + k] += dx * gp[k];
+            g_planes[6 + k] += dy * gp[k];
+        }
     }
     g_dx = gp[0] * q[3] + gp[1] * q[4] + gp[2] * q[5];
     g_dy = gp[0] * q[6] + gp[1] * q[7] + gp[2] * q[8];
@@ -168,9 +181,10 @@ template <Kind K, typename T> R2D_HD void rho_depth(const T* q, T dx, T dy, T& r
 }
 
 template <Kind K, typename T>
-R2D_HD void rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy) {
+R2D_HD void rho_depth_vjp(const T* q, T dx, T dy, bool use3d, T g_rho, T g_z, T* g_q, T& g_dx, T& g_dy,
+                          T* g_planes = nullptr) {
     if constexpr (K == Kind::Surfel) {
-        surfel_rho_depth_vjp(q, dx, dy, use3d, g_rho, g_z, g_q, g_dx, g_dy);
+        surfel_rho_depth_vjp(q, dx, dy, use3d, g_rho, g_z, g_q, g_dx, g_dy, g_planes);
     } else {
         gaussian_rho_depth_vjp(q, dx, dy, g_rho, g_z, g_q, g_dx, g_dy);
     }

@@ -14,7 +14,7 @@ from .binning import bin_splats, tile_chunks
 from .common import ALPHA_THRESHOLD, opacity_cutoff_sq, splat_colors
 from .composite import composite, composite_layered, splat_alpha
 from .gaussian_math import antialias_compensation, flattest_axis, gaussian_bounds, gaussian_covariance, gaussian_rho_depth, project_gaussians
-from .surfel_math import (facing_normal, filter_offset, intersection_planes, projected_center, surfel_bounds,
+from .surfel_math import (facing_normal, filter_offset, intersection_planes, projected_center, screen_planes, surfel_bounds,
                           surfel_rho_depth, surfel_transform)
 
 TILE_SIZE = 4  # 4x4 tiles: fewest wasted splat-pixel pairs on a CPU (16x16 is the CUDA block)
@@ -40,16 +40,19 @@ def rasterize_tiles(
     near: float,
     far: float,
     layer_tolerance: float = 0.0,
+    screen_planes: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Composite all splats into an [H,W,F+4] buffer (features, A, D, median, distortion, see
     `composite`) and return it with the per-splat on-screen mask. `kind` ("surfel" | "gaussian")
-    picks the (splat, pixel) function; `layer_tolerance` > 0 composites with `composite_layered`.
+    picks the (splat, pixel) function; `layer_tolerance` > 0 composites with `composite_layered`;
+    `screen_planes` [N,9] (surfels, `surfel_math.screen_planes`) carries the densification gradient.
     The compiled backends implement the same signature."""
     pair_fn = PAIR_FNS[kind]
     n, f = feats.shape
     dtype, device = feats.dtype, feats.device
     cut2 = opacity_cutoff_sq(opacities)
-    packed = torch.cat([center, opacities[:, None], cut2[:, None], pair_params, feats], dim=1)
+    columns = [center, opacities[:, None], cut2[:, None], pair_params, feats]
+    packed = torch.cat(columns + ([screen_planes] if screen_planes is not None else []), dim=1)
     pad = torch.zeros(1, packed.shape[1], dtype=dtype, device=device)
     pad[0, 3] = -1.0  # cutoff below any rho: the padding slot never contributes
     packed = torch.cat([packed, pad], dim=0)
@@ -68,12 +71,16 @@ def rasterize_tiles(
         pix_y = ((tiles // bins.tiles_x) * ts).to(dtype)[:, None] + local_y[None]
         dx = pix_x[:, None, :] - g[:, :, 0:1]
         dy = pix_y[:, None, :] - g[:, :, 1:2]
-        rho, z = pair_fn(g[:, :, None, 4 : 4 + q], dx, dy)
-        alpha = splat_alpha(rho, z, g[:, :, 2:3], g[:, :, 3:4], near)
-        if layer_tolerance > 0:
-            results.append(composite_layered(alpha, z, g[:, :, 4 + q :], near, far, layer_tolerance))
+        if screen_planes is None:
+            rho, z = pair_fn(g[:, :, None, 4 : 4 + q], dx, dy)
         else:
-            results.append(composite(alpha, z, g[:, :, 4 + q :], near, far))
+            rho, z = pair_fn(g[:, :, None, 4 : 4 + q], dx, dy, g[:, :, None, 4 + q + f :])
+        alpha = splat_alpha(rho, z, g[:, :, 2:3], g[:, :, 3:4], near)
+        feat = g[:, :, 4 + q : 4 + q + f]
+        if layer_tolerance > 0:
+            results.append(composite_layered(alpha, z, feat, near, far, layer_tolerance))
+        else:
+            results.append(composite(alpha, z, feat, near, far))
         done_tiles.append(tiles)
     out = torch.zeros(n_tiles, ts * ts, f + 4, dtype=dtype, device=device)
     if results:
@@ -134,14 +141,14 @@ def render_surfels(
     box, radius = surfel_bounds(T, opacities, offset, width, height)
     screen_offset = torch.zeros(means.shape[0], 2, dtype=means.dtype, device=means.device,
                                 requires_grad=torch.is_grad_enabled())
-    a, b, c = intersection_planes(T, xc, yc, screen_offset)
+    a, b, c = intersection_planes(T, xc, yc)
     pair_params = torch.cat([a, b, c, T[:, 2], offset[:, None]], dim=1)
     rgb = splat_colors(colors, sh_degree, means, viewmat)
     normal = facing_normal(normal_world, means, viewmat)
     feats = torch.cat([rgb, normal], dim=1)
     image, on_screen = tiles(
         torch.stack([xc, yc], dim=1), opacities, pair_params, feats, box, visible, z_center.detach(),
-        "surfel", width, height, near, far,
+        "surfel", width, height, near, far, screen_planes=screen_planes(T, xc, yc, screen_offset),
     )
     out = _finish(image, rgb.shape[1], background)
     out["radii"] = radius * on_screen

@@ -53,20 +53,27 @@ def projected_center(T: Tensor) -> tuple[Tensor, Tensor]:
     return T[:, 0, 2] / T[:, 2, 2], T[:, 1, 2] / T[:, 2, 2]
 
 
-def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """A, B, C [N,3] of the centre-relative linear form p = A + dx B + dy C.
-
-    `screen_offset` [N,2] (zeros) is added to the centre's homogeneous pixel position (T_u.z, T_v.z)
-    scaled by w: its gradient is 2DGS's densification gradient (dL/dT_u.z * w, dL/dT_v.z * w), the
-    screen-space gradient of the ray-splat branch only (the filter centre does not move with it).
-    """
+def intersection_planes(T: Tensor, xc: Tensor, yc: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """A, B, C [N,3] of the centre-relative linear form p = A + dx B + dy C:
+    tu' = T_u - xc T_w, tv' = T_v - yc T_w, A = tu' x tv', B = tv' x T_w, C = T_w x tu'."""
     tw = T[:, 2]
-    zc = tw[:, 2:3]
-    e_z = torch.zeros_like(tw)
-    e_z[:, 2] = 1.0
-    tu = T[:, 0] + (zc * screen_offset[:, 0:1]) * e_z - xc[:, None] * tw
-    tv = T[:, 1] + (zc * screen_offset[:, 1:2]) * e_z - yc[:, None] * tw
+    tu = T[:, 0] - xc[:, None] * tw
+    tv = T[:, 1] - yc[:, None] * tw
     return torch.linalg.cross(tu, tv), torch.linalg.cross(tv, tw), torch.linalg.cross(tw, tu)
+
+
+def screen_planes(T: Tensor, xc: Tensor, yc: Tensor, screen_offset: Tensor) -> Tensor:
+    """[N,9] zeros whose gradient is 2DGS's densification gradient: the change of (A, B, C) when the
+    centre's homogeneous pixel position (T_u.z, T_v.z) moves by T_w.z * `screen_offset` [N,2] (zeros;
+    T, xc, yc get no gradient through it). `surfel_rho_depth` adds it to (A, B, C) only at the pixels
+    where 2DGS's filter would take the ray–splat branch, so `screen_offset.grad` is 2DGS's statistic
+    (the ray–splat branch's screen gradient) whatever filter renders."""
+    T, xc, yc = T.detach(), xc.detach(), yc.detach()
+    shift = torch.zeros_like(T)
+    shift[:, 0, 2] = T[:, 2, 2] * screen_offset[:, 0]
+    shift[:, 1, 2] = T[:, 2, 2] * screen_offset[:, 1]
+    moved, still = intersection_planes(T + shift, xc, yc), intersection_planes(T, xc, yc)
+    return torch.cat([m - s for m, s in zip(moved, still)], dim=1)
 
 
 def filter_offset(T: Tensor, xc: Tensor, yc: Tensor, lowpass: str) -> Tensor:
@@ -128,7 +135,7 @@ def surfel_bounds(T: Tensor, opacities: Tensor, offset: Tensor, width: int, heig
         return box, radius.long()
 
 
-def surfel_rho_depth(params: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Tensor]:
+def surfel_rho_depth(params: Tensor, dx: Tensor, dy: Tensor, planes: Tensor | None = None) -> tuple[Tensor, Tensor]:
     """Gaussian exponent rho (G = exp(-rho/2)) and depth z at centre-relative pixel offsets.
 
     `params` [..., 13] holds A, B, C, T_w and the filter offset per surfel, `dx`, `dy` the pixel
@@ -136,13 +143,22 @@ def surfel_rho_depth(params: Tensor, dx: Tensor, dy: Tensor) -> tuple[Tensor, Te
     low-pass filter (Eq. 11, `filter_offset`). z is the camera depth of the intersection; where the filter wins (sub-pixel or
     edge-on surfels, whose intersection can be arbitrarily far) it is the centre depth T_w.z.
     Branch choices are float masks without gradient (fast backward on CPU, no NaN through the
-    unused branch).
+    unused branch). `planes` [..., 9] (`screen_planes`, zeros) is added to (A, B, C) where 2DGS's
+    filter (offset 0) would take the ray–splat branch, u²+v² <= 2|d|².
     """
     a, b, c, tw, offset = params[..., 0:3], params[..., 3:6], params[..., 6:9], params[..., 9:12], params[..., 12]
+    rho2d_paper = 2.0 * (dx * dx + dy * dy)
+    rho2d = rho2d_paper + offset
+    if planes is not None:
+        with torch.no_grad():
+            px = a[..., 0] + dx * b[..., 0] + dy * c[..., 0]
+            py = a[..., 1] + dx * b[..., 1] + dy * c[..., 1]
+            pz = a[..., 2] + dx * b[..., 2] + dy * c[..., 2]
+            paper = ((px * px + py * py <= rho2d_paper * pz * pz) & (pz != 0)).to(dx.dtype)[..., None]
+        a, b, c = a + paper * planes[..., 0:3], b + paper * planes[..., 3:6], c + paper * planes[..., 6:9]
     px = a[..., 0] + dx * b[..., 0] + dy * c[..., 0]
     py = a[..., 1] + dx * b[..., 1] + dy * c[..., 1]
     pz = a[..., 2] + dx * b[..., 2] + dy * c[..., 2]
-    rho2d = 2.0 * (dx * dx + dy * dy) + offset
     with torch.no_grad():
         use3d = ((px * px + py * py <= rho2d * pz * pz) & (pz != 0)).to(dx.dtype)
     pz_safe = pz * use3d + (1.0 - use3d)
