@@ -61,21 +61,32 @@ inline void check_preprocess(const torch::Tensor& means, const torch::Tensor& qu
     color_layout(colors, c.sh_degree);
 }
 
-template <typename T>
-PreprocessArgs<T> preprocess_args(const torch::Tensor& means, const torch::Tensor& quats, const torch::Tensor& scales,
-                                  const torch::Tensor& opacities, const torch::Tensor& colors,
-                                  const torch::Tensor& viewmat, const torch::Tensor& K, const PreprocessConfig& c) {
+// The checked, contiguous inputs of one call.
+struct PreprocessInputs {
+    torch::Tensor means, quats, scales, opacities, colors, viewmat, K;
+};
+
+inline PreprocessInputs preprocess_inputs(const torch::Tensor& means, const torch::Tensor& quats,
+                                          const torch::Tensor& scales, const torch::Tensor& opacities,
+                                          const torch::Tensor& colors, const torch::Tensor& viewmat,
+                                          const torch::Tensor& K, const PreprocessConfig& c) {
+    check_preprocess(means, quats, scales, opacities, colors, viewmat, K, c);
+    return {means.contiguous(), quats.contiguous(),   scales.contiguous(), opacities.contiguous(),
+            colors.contiguous(), viewmat.contiguous(), K.contiguous()};
+}
+
+template <typename T> PreprocessArgs<T> preprocess_args(const PreprocessInputs& in, const PreprocessConfig& c) {
     PreprocessArgs<T> a{};
     a.kind = c.kind == 0 ? Kind::Surfel : Kind::Gaussian;
-    a.means = means.data_ptr<T>();
-    a.quats = quats.data_ptr<T>();
-    a.scales = scales.data_ptr<T>();
-    a.opacities = opacities.data_ptr<T>();
-    a.colors = colors.data_ptr<T>();
-    a.viewmat = viewmat.data_ptr<T>();
-    a.K = K.data_ptr<T>();
-    a.color = color_layout(colors, c.sh_degree);
-    a.color_stride = int(colors.numel() / std::max<int64_t>(colors.size(0), 1));
+    a.means = in.means.data_ptr<T>();
+    a.quats = in.quats.data_ptr<T>();
+    a.scales = in.scales.data_ptr<T>();
+    a.opacities = in.opacities.data_ptr<T>();
+    a.colors = in.colors.data_ptr<T>();
+    a.viewmat = in.viewmat.data_ptr<T>();
+    a.K = in.K.data_ptr<T>();
+    a.color = color_layout(in.colors, c.sh_degree);
+    a.color_stride = int(in.colors.numel() / std::max<int64_t>(in.colors.size(0), 1));
     a.nf = a.color.channels + 3;
     a.width = int(c.width);
     a.height = int(c.height);
@@ -94,16 +105,9 @@ template <typename T, typename Loop>
 std::vector<torch::Tensor> preprocess_forward_op(torch::Tensor means, torch::Tensor quats, torch::Tensor scales,
                                                  torch::Tensor opacities, torch::Tensor colors, torch::Tensor viewmat,
                                                  torch::Tensor K, const PreprocessConfig& c, const Loop& loop) {
-    check_preprocess(means, quats, scales, opacities, colors, viewmat, K, c);
-    means = means.contiguous();
-    quats = quats.contiguous();
-    scales = scales.contiguous();
-    opacities = opacities.contiguous();
-    colors = colors.contiguous();
-    viewmat = viewmat.contiguous();
-    K = K.contiguous();
+    const PreprocessInputs in = preprocess_inputs(means, quats, scales, opacities, colors, viewmat, K, c);
     const int64_t n = means.size(0);
-    PreprocessArgs<T> a = preprocess_args<T>(means, quats, scales, opacities, colors, viewmat, K, c);
+    PreprocessArgs<T> a = preprocess_args<T>(in, c);
     auto opt = means.options();
     auto center = torch::empty({n, 2}, opt);
     auto params = torch::empty({n, c.kind == 0 ? SURFEL_PARAMS : GAUSSIAN_PARAMS}, opt);
@@ -134,16 +138,9 @@ std::vector<torch::Tensor> preprocess_backward_op(torch::Tensor means, torch::Te
                                                   torch::Tensor K, const PreprocessConfig& c, torch::Tensor g_center,
                                                   torch::Tensor g_params, torch::Tensor g_feats,
                                                   torch::Tensor g_opacity, torch::Tensor g_planes, const Loop& loop) {
-    check_preprocess(means, quats, scales, opacities, colors, viewmat, K, c);
-    means = means.contiguous();
-    quats = quats.contiguous();
-    scales = scales.contiguous();
-    opacities = opacities.contiguous();
-    colors = colors.contiguous();
-    viewmat = viewmat.contiguous();
-    K = K.contiguous();
+    const PreprocessInputs in = preprocess_inputs(means, quats, scales, opacities, colors, viewmat, K, c);
     const int64_t n = means.size(0);
-    PreprocessArgs<T> a = preprocess_args<T>(means, quats, scales, opacities, colors, viewmat, K, c);
+    PreprocessArgs<T> a = preprocess_args<T>(in, c);
     check_shape(g_center, {n, 2}, "grad of center");
     check_shape(g_params, {n, c.kind == 0 ? SURFEL_PARAMS : GAUSSIAN_PARAMS}, "grad of pair params");
     check_shape(g_feats, {n, a.nf}, "grad of feats");
@@ -156,8 +153,9 @@ std::vector<torch::Tensor> preprocess_backward_op(torch::Tensor means, torch::Te
     g_feats = g_feats.contiguous();
     g_opacity = g_opacity.contiguous();
     g_planes = g_planes.contiguous();
-    auto g_means = torch::zeros_like(means), g_quats = torch::zeros_like(quats), g_scales = torch::zeros_like(scales);
-    auto g_opacities = torch::zeros_like(opacities), g_colors = torch::zeros_like(colors);
+    auto g_means = torch::zeros_like(in.means), g_quats = torch::zeros_like(in.quats);
+    auto g_scales = torch::zeros_like(in.scales), g_opacities = torch::zeros_like(in.opacities);
+    auto g_colors = torch::zeros_like(in.colors);
     auto g_screen = torch::zeros({n, 2}, means.options());
     a.g_center = g_center.data_ptr<T>();
     a.g_params = g_params.data_ptr<T>();
