@@ -238,9 +238,11 @@ __device__ void backward_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ s
 }
 
 // The backward of forward_kernel: back to front from each pixel's last composited splat; the
-// per-splat gradients of a warp are summed with shuffles, then added once per warp.
+// per-splat gradients of a warp are summed with shuffles, then added once per warp. (One block per
+// SM is all it needs: ptxas otherwise holds the 8-slot surfel instance to 80 registers on sm_75-89
+// and spills 24 B.)
 template <Kind K, int CAP>
-__global__ void __launch_bounds__(BLOCK)
+__global__ void __launch_bounds__(BLOCK, 1)
 backward_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                 const float* __restrict__ center, const float* __restrict__ opacity, const float* __restrict__ params,
                 const float* __restrict__ feats, int nf, int width, int height, float near, float far,
