@@ -107,28 +107,25 @@ class _Preprocess(torch.autograd.Function):
                 colors: Tensor, screen_offset: Tensor, viewmat: Tensor, K: Tensor):
         inputs = [t.detach() for t in (means, quats, scales, opacities, colors, viewmat, K)]
         outputs = module.preprocess_forward(*inputs, *config)
+        planes = torch.zeros(means.shape[0], 9, dtype=means.dtype, device=means.device)  # surfel_math.screen_planes
         ctx.module, ctx.config = module, config
+        ctx.shapes = [t.shape for t in (*outputs[:4], planes)]  # of the differentiable outputs
+        # under 2DGS's filter every pair that uses A, B, C is one the screen planes count, so
+        # render_surfels does not give the tiles the planes: their gradient is A, B, C's
+        ctx.planes_are_abc = config[0] == KINDS["surfel"] and config[6] == LOWPASS_CODES["2dgs"]
         ctx.save_for_backward(*inputs)
         ctx.mark_non_differentiable(*outputs[4:])
-        planes = torch.zeros(means.shape[0], 9, dtype=means.dtype, device=means.device)  # surfel_math.screen_planes
         return (*outputs, planes)
 
     @staticmethod
     def backward(ctx, g_center, g_params, g_feats, g_opacity, _box, _visible, _depth, _radius, g_planes):
         saved = ctx.saved_tensors
-        means = saved[0]
-        n = means.shape[0]
-        fill = lambda g, *shape: torch.zeros(shape, dtype=means.dtype, device=means.device) if g is None else g  # noqa: E731
-        nf = (3 if ctx.config[1] >= 0 else saved[4].shape[1]) + 3
-        q = 13 if ctx.config[0] == 0 else 4
-        g_params = fill(g_params, n, q)
-        if ctx.config[0] == 0 and ctx.config[6] == LOWPASS_CODES["2dgs"]:
-            # under 2DGS's filter every pair that uses A, B, C is one the screen planes count, so
-            # render_surfels does not give the tiles the planes: their gradient is A, B, C's
-            g_planes = g_params[:, :9]
-        grads = ctx.module.preprocess_backward(*saved, *ctx.config, fill(g_center, n, 2), g_params,
-                                               fill(g_feats, n, nf), fill(g_opacity, n), fill(g_planes, n, 9))
-        g_means, g_quats, g_scales, g_opacities, g_colors, g_screen = grads
+        grads = [torch.zeros(shape, dtype=saved[0].dtype, device=saved[0].device) if g is None else g
+                 for g, shape in zip((g_center, g_params, g_feats, g_opacity, g_planes), ctx.shapes)]
+        if ctx.planes_are_abc:
+            grads[4] = grads[1][:, :9]
+        g_means, g_quats, g_scales, g_opacities, g_colors, g_screen = ctx.module.preprocess_backward(
+            *saved, *ctx.config, *grads)
         return None, None, g_means, g_quats, g_scales, g_opacities, g_colors, g_screen, None, None
 
 
