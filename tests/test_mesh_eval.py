@@ -100,6 +100,15 @@ def test_oracle_recovers_the_visible_surface(small_scene):
     assert m.chamfer_rel < 0.01
 
 
+def test_cli_oracle_reports_its_signed_offset_in_pixels(small_scene):
+    exe = str(Path(sys.executable).parent / "sugar2d-eval")
+    out = subprocess.run([exe, "oracle", str(small_scene), "--samples", "20000", "--json", "-"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    r = json.loads(out.stdout)
+    assert r["signed_offset_median_px"] == pytest.approx(r["signed_offset_median"] / r["pixel_size"])
+    assert abs(r["signed_offset_median_px"]) < 0.25  # exact depth: no systematic offset
+
+
 def test_tsdf_empty_result_is_an_error():
     K = np.array([[50.0, 0, 16], [0, 50.0, 12], [0, 0, 1]])
     settings = TSDFSettings(voxel_size=0.01, sdf_trunc=0.05, depth_trunc=1.0, weight_threshold=1.0)

@@ -165,6 +165,13 @@ def test_eval_mesh_with_the_scene_reports_the_crop_and_the_ground(scene, tmp_pat
     assert result["pixel_size"] == pytest.approx(np.median(dist) / meta["fl_x"], rel=1e-6)
     assert result["signed_offset_median_px"] == pytest.approx(result["signed_offset_median"] / result["pixel_size"])
     assert 0 < result["inside_fraction"] < 1
+    # a run trained at half resolution: its pixels are twice as large, the offset half as many of them
+    half = json.loads(subprocess.run(args + ["--scene", str(scene), "--res-scale", "0.5", "--json", "-"],
+                                     capture_output=True, text=True).stdout)
+    assert half["pixel_size"] == pytest.approx(2 * result["pixel_size"])
+    assert half["signed_offset_median_px"] == pytest.approx(result["signed_offset_median_px"] / 2)
+    bad = subprocess.run(args + ["--scene", str(scene), "--res-scale", "0"], capture_output=True, text=True)
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "--res-scale" in bad.stderr
     # a scene without a ground (a masked capture): the whole mesh, the pixel at the GT box centre
     plain = tmp_path / "plain"
     plain.mkdir()

@@ -30,6 +30,7 @@ class MeshCmd:
     seed: int = 0
     json: Optional[Path] = None  # also write the figures as JSON here ("-" = stdout only JSON)
     scene: Optional[Path] = None  # the scene (transforms.json): the signed offset in training pixels; with a sugar2d-synth ground, the object crop and the ground's flatness
+    res_scale: float = 1.0  # the run's camera-res-scale-factor: a training pixel is 1/this image pixels (for the offset in px)
 
 
 @dataclass
@@ -142,7 +143,9 @@ def entrypoint() -> None:
             region = ObjectRegion.from_meta(meta) if meta is not None else None  # None: no ground, the whole mesh
             m, flat = compare_in_region(gt_v, gt_f, pr_v, pr_f, region, samples=cmd.samples, seed=cmd.seed)
             extra = flat.as_dict() if flat is not None else {}
-            pixel = pixel_footprint(meta, object_centre(region, gt_v)) if meta is not None else None
+            if not cmd.res_scale > 0:
+                raise ValueError(f"--res-scale: expected a positive camera-res-scale-factor, got {cmd.res_scale}")
+            pixel = pixel_footprint(meta, object_centre(region, gt_v)) / cmd.res_scale if meta is not None else None
             if pixel:
                 extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
             report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)
@@ -167,10 +170,14 @@ def entrypoint() -> None:
             m, settings, mesh = oracle(cmd.scene, cmd.tsdf, cmd.samples)
             if cmd.save_mesh is not None:
                 o3d.io.write_triangle_mesh(str(cmd.save_mesh), mesh)
-            region = ObjectRegion.from_meta(load_transforms(cmd.scene))
+            meta = load_transforms(cmd.scene)
+            region = ObjectRegion.from_meta(meta)
             flat = ground_flatness(np.asarray(mesh.vertices), np.asarray(mesh.triangles), region, cmd.samples) if region else None
             extra = flat.as_dict() if flat is not None else {}
-            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict(), **extra}, table(m, flat), cmd.json)
+            gt = o3d.io.read_triangle_mesh(str(cmd.scene / meta["sugar2d_synth"]["gt_mesh"]))
+            pixel = pixel_footprint(meta, object_centre(region, np.asarray(gt.vertices)))
+            extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
+            report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)
 
     run_cli("sugar2d-eval", main)
 
