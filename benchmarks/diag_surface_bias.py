@@ -14,7 +14,9 @@ Reported per run (in training pixels at the front of the sphere, distance 2, neg
 - the surfels' radial offset, median over surfels with opacity > 0.1;
 - the rendered median depth and expected depth, as a radial offset at covered pixels, per bin of
   cos(view, normal);
-- the rendered silhouette: (alpha >= 0.5 area - photo coverage >= 0.5 area) / perimeter, px.
+- the rendered silhouette: (alpha >= 0.5 area - photo coverage >= 0.5 area) / perimeter, px;
+- the surfels' median std sigma (geometric mean of the two axes) and sigma² / 2R, the height of a
+  tangent disk of that size above the sphere (R = 1), both in px.
 
   python benchmarks/diag_surface_bias.py --width 64 --lowpass 2dgs coverage none --steps 600 [--layer-px 3]
   python benchmarks/diag_surface_bias.py --width 64 --landscape [--layer-px 3]
@@ -197,6 +199,10 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         "depth_normal": args.depth_normal, "sh_degree": args.sh_degree, "pixel": pixel, "seconds": round(seconds, 1),
         "surfel_offset_px": round(float(radial.median()), 3), "surfels": args.surfels, "surfels_kept": int(keep.sum()), "views": args.views,
         "silhouette_px": round(float(np.median(sil)), 3),
+        # a flat surfel's colour drawn on its tangent plane appears shifted towards the limb as on a sphere
+        # larger by sigma^2 / 2R (R = 1 here): the photometric fit's inward shift of a curved surface
+        "surfel_sigma_px": round(float(log_scales.exp()[keep].prod(-1).sqrt().median()) / pixel, 3),
+        "sagitta_px": round(float(log_scales.exp()[keep].prod(-1).median()) / 2 / pixel, 3),
     }
     for name in bins:
         result[f"{name}_depth_px"] = [round(float(torch.cat(b).median()), 3) if torch.cat(b).numel() else None
