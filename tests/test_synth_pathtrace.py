@@ -50,6 +50,19 @@ def test_same_seed_same_photos(tmp_path, scene):
         assert p.read_bytes() == (tmp_path / "again" / "images" / p.name).read_bytes()
 
 
+def test_a_diffuse_object_has_no_highlights(tmp_path, scene):
+    write_scene(tmp_path / "diffuse", SynthConfig(**TINY, specular=0.0))
+    meta = json.loads((tmp_path / "diffuse" / "transforms.json").read_text())
+    assert meta["sugar2d_synth"]["specular"] == 0.0
+    brighter = []
+    for frame in meta["frames"]:
+        mask = np.asarray(Image.open(scene / "masks" / f"{Path(frame['file_path']).stem}.png")) > 127
+        shiny = np.asarray(Image.open(scene / frame["file_path"])).astype(float)[mask].mean()
+        matte = np.asarray(Image.open(tmp_path / "diffuse" / frame["file_path"])).astype(float)[mask].mean()
+        brighter.append(shiny - matte)
+    assert min(brighter) > 1.0  # the specular layer only adds light (same object, lights, cameras)
+
+
 def test_gt_depth_is_the_depth_of_what_mitsuba_renders(scene):
     import mitsuba as mi
 
@@ -137,6 +150,8 @@ def test_oracle_and_eval_crop_the_object_and_measure_the_ground(scene, tmp_path)
 def test_bad_options(tmp_path):
     with pytest.raises(ValueError, match="--poses sfm: the cameras come from SfM, so it needs --sfm pycolmap"):
         write_scene(tmp_path / "a", SynthConfig(**TINY, poses="sfm"))
+    with pytest.raises(ValueError, match="--specular: expected the object's specular amount in"):
+        write_scene(tmp_path / "c", SynthConfig(**{**TINY, "specular": 2.0}))
     with pytest.raises(ValueError, match="--spp 0"):
         write_scene(tmp_path / "b", SynthConfig(**{**TINY, "spp": 0}))
     assert list(tmp_path.iterdir()) == []

@@ -6,9 +6,9 @@ Python dict; it is the optional extra `sugar2d[realistic]` (`pip install -e ".[r
 
 The scene is the ray caster's geometry (`render.py`: the same object mesh and ground quad), so the
 exact GT maps of `SceneRenderer` (depth, normals, mask at pixel centres) describe these photos too:
-- object: a principled BSDF (dielectric, specular 0.5, roughness `object_roughness`): the photo
-  texture as its base colour (by UV, or tri-planar vertex colours for meshes without UVs), with
-  specular highlights that move with the view;
+- object: a principled BSDF (dielectric, `object_specular` 0.5, roughness `object_roughness`): the
+  photo texture as its base colour (by UV, or tri-planar vertex colours for meshes without UVs), with
+  specular highlights that move with the view (`object_specular` 0: a diffuse object);
 - ground: diffuse, the gravel photo once over the quad (or tiled `ground_tiles`² times: a repeating
   texture);
 - light: a sky (an environment map from hazy horizon to blue zenith, visible above the horizon and
@@ -39,6 +39,7 @@ class PathTraceSettings:
     spp: int = 32  # path-traced samples per pixel (fewer: more render noise)
     max_depth: int = 6  # path length (bounces + 1)
     object_roughness: float = 0.4  # roughness of the object's principled BSDF (GGX α = roughness²)
+    object_specular: float = 0.5  # its specular amount (0 = no highlights: a diffuse object)
     sun_elevation_deg: float = 45.0  # the sun's height above the horizon
     sun_azimuth_deg: float = 35.0  # its direction around +y, from +z towards +x
     sun_irradiance: float = 2.5  # linear; the sky's radiance is ~0.2-0.6
@@ -128,7 +129,7 @@ class PathTracedRenderer:
             "integrator": {"type": "path", "max_depth": settings.max_depth},
             "object": {"type": "ply", "filename": str(tmp / "object.ply"), "face_normals": True,
                        "bsdf": {"type": "principled", "base_color": albedo, "roughness": settings.object_roughness,
-                                "specular": 0.5}},
+                                "specular": settings.object_specular}},
             "sky": {"type": "envmap", "bitmap": mi.Bitmap(sky_map())},
             "sun": {"type": "directional", "direction": (-to_sun).tolist(),
                     "irradiance": {"type": "rgb", "value": settings.sun_irradiance}},

@@ -67,6 +67,7 @@ class SynthConfig:
     masks: Literal["auto", "referenced", "written"] = "auto"  # mask_path in transforms.json (auto: not with pathtrace)
     spp: int = 32  # pathtrace: samples per pixel (render noise)
     sensor_noise: float = 0.01  # pathtrace: shot-noise std at white (read noise half of it)
+    specular: float = 0.5  # pathtrace: the object's specular amount (0 = diffuse, no highlights)
     camera_distance: float = 3.0  # in object radii (the object is scaled to radius 1)
     azimuth_deg: float = 75.0  # cameras within ±this azimuth of the front
     elevation_min_deg: float = 5.0  # camera elevations above the ground (DTU-like frontal sector)
@@ -184,12 +185,15 @@ def write_scene(out: Path, cfg: SynthConfig) -> dict:
     if cfg.spp < 1 or cfg.sensor_noise < 0 or cfg.ground_tiles <= 0:
         raise ValueError(f"--spp {cfg.spp} / --sensor-noise {cfg.sensor_noise} / --ground-tiles {cfg.ground_tiles}: "
                          "expected spp >= 1, noise >= 0, tiles > 0")
+    if not 0 <= cfg.specular <= 1:
+        raise ValueError(f"--specular: expected the object's specular amount in [0, 1], got {cfg.specular}")
     cfg = _resolve(cfg)
     mesh = load_gt_mesh(cfg.mesh)
     texture = photo(cfg.texture)
     ground = photo(PLANE_TEXTURE) if cfg.background == "plane" else None
     if cfg.renderer == "pathtrace":
-        settings = PathTraceSettings(spp=cfg.spp, sensor_noise=cfg.sensor_noise, ground_tiles=cfg.ground_tiles)
+        settings = PathTraceSettings(spp=cfg.spp, sensor_noise=cfg.sensor_noise, ground_tiles=cfg.ground_tiles,
+                                     object_specular=cfg.specular)
         traced = PathTracedRenderer(mesh, texture, ground, settings, cfg.seed)
         render = traced.render
     else:
