@@ -145,3 +145,39 @@ def test_sfm_local_correction_puts_samples_on_the_sfm_surface():
     with pytest.raises(ValueError, match="init_depth_correction"):
         prior_init([view], sfm, np.full((400, 3), 0.5), per_image=10, max_points=100, use_depth=True,
                    use_normals=False, correction="mvs")
+
+
+def _plane_view(centre: np.ndarray, error: tuple, w=80, h=60, seed=0) -> PriorView:
+    """A camera at `centre` looking at the origin, over the ground plane z = 0, with a prior depth
+    off by the smooth per-view error (1 + a + b x/w + c y/h), a = error."""
+    K = np.array([[50.0, 0, w / 2], [0, 50.0, h / 2], [0, 0, 1]])
+    c2w = look_at_c2w_gl(centre) @ FLIP
+    x, y = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    rays = np.stack([x, y, np.ones_like(x)], -1) @ np.linalg.inv(K).T @ c2w[:3, :3].T  # world directions, z-depth 1
+    depth = -c2w[2, 3] / rays[..., 2]  # where the ray meets z = 0
+    a, b, c = error
+    prior = depth * (1 + a + b * (x / w - 0.5) + c * (y / h - 0.5))
+    normal = np.zeros((h, w, 3), np.float32)
+    normal[..., 2] = -1.0
+    return PriorView(K=K, c2w=c2w, image=np.random.default_rng(seed).uniform(size=(h, w, 3)).astype(np.float32),
+                     depth=prior.astype(np.float32), normal=normal, mask=None)
+
+
+def test_multiview_correction_fuses_the_views_and_drops_what_none_confirms():
+    rng = np.random.default_rng(5)
+    errors = rng.uniform(-0.04, 0.04, (12, 3))
+    errors[:, 0] -= errors[:, 0].mean()  # the per-image scale fit (to SfM) leaves no error common to all views
+    views = []
+    for k in range(12):
+        az = 2 * np.pi * k / 12
+        centre = np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5])
+        views.append(_plane_view(centre, tuple(errors[k]), seed=k))
+    views[0].depth[20:40, 30:50] *= 1.3  # a patch behind the ground (an edge blurred towards the background)
+    kwargs = dict(per_image=1000, max_points=75000, use_depth=True, use_normals=False)
+    paper = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), **kwargs)
+    fused = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="multiview", **kwargs)
+    height = lambda init: np.abs(init.means[:, 2])  # noqa: E731  (distance to the true surface)
+    assert np.median(height(paper)) > 0.02 and height(paper).max() > 0.5  # the priors' error, and the patch
+    assert np.median(height(fused)) < np.median(height(paper)) / 3  # the views' errors average out
+    assert height(fused).max() < 0.3  # nothing from the patch (its samples lie 0.5-0.8 below): no view confirms it, all of them see it
+    assert len(paper.means) - 600 < len(fused.means) < len(paper.means)  # few samples dropped beside the patch

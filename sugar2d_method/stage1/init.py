@@ -20,6 +20,18 @@ in the paper) each sample's depth is multiplied by the median z_SfM / d_prior of
 points that project nearest to it in that view (within `LOCAL_RADIUS` × the image width, agreeing
 within `LOCAL_AGREE` in log depth, i.e. seen by the view, at least 3 of them); samples with no such
 SfM neighbourhood keep the fitted scale, as textureless regions where SfM has no points must.
+
+With `correction="multiview"` (not in the paper) the views check each other, as multi-view stereo
+fuses depth maps: a sample of view i is moved along its ray to the depth factor t (a grid over
+±`MV_RANGE` in log depth, then a finer one around the best) where the other views' prior depths agree
+with it best, under a truncated quadratic cost sum_j min(l_j(t)², `MV_AGREE`²), l_j = log(d_j / z_j)
+of the point projected into view j (z_j its depth there, d_j view j's prior depth at that pixel).
+A view that sees something in front of the point (occlusion) or behind it (the point floats in its
+free space) costs the constant, so it cannot pull the sample. The errors of the views are
+independent, so the agreeing views' median replaces the sample's own error. A sample that no other
+view confirms within `MV_AGREE` although at least `MV_MIN_OBSERVERS` views see its pixel is dropped:
+it lies inside or behind a surface (a depth edge blurred towards the background, a point behind
+the object) or in free space; samples seen by fewer views keep their depth.
 """
 
 from __future__ import annotations
@@ -39,6 +51,10 @@ VISIBLE_DEPTH_TOL = 0.05  # relative: an SfM point is seen by a view where the p
 LOCAL_K = 8  # sfm-local correction: SfM neighbours per sample
 LOCAL_RADIUS = 0.08  # ... within this fraction of the image width
 LOCAL_AGREE = 0.1  # ... that agree with the prior within this |log(z / d)| (seen by the view)
+MV_RANGE = 0.15  # multiview correction: the depth factor is searched within exp(±this)
+MV_STEPS = 31  # ... on this many grid points, then as many again within one coarse step of the best
+MV_AGREE = 0.05  # ... another view agrees where |log(d_j / z_j)| < this (a few % error per prior view)
+MV_MIN_OBSERVERS = 3  # ... a sample that no view confirms although this many see its pixel is dropped
 
 
 @dataclass
@@ -112,6 +128,63 @@ def local_correction(view: PriorView, sfm_xyz: np.ndarray, rows: np.ndarray, col
     return factor
 
 
+def _log_ratios(view: PriorView, points: np.ndarray) -> np.ndarray:
+    """log(d / z) [...] of world points [...,3] in `view` (z their depth, d the prior depth at their
+    pixel); NaN where a point is behind the camera, outside the image or on a pixel without prior."""
+    h, w = view.depth.shape
+    w2c = np.linalg.inv(view.c2w)
+    cam = points @ w2c[:3, :3].T + w2c[:3, 3]
+    z = cam[..., 2]
+    out = np.full(z.shape, np.nan)
+    front = z > 1e-9
+    pix = cam[front] @ view.K.T
+    u, v = pix[:, 0] / pix[:, 2], pix[:, 1] / pix[:, 2]
+    inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    d = np.zeros(len(u))
+    d[inside] = view.depth[v[inside].astype(np.int64), u[inside].astype(np.int64)]
+    ok = d > 0
+    vals = np.full(len(u), np.nan)
+    vals[ok] = np.log(d[ok] / z[front][ok])
+    out[front] = vals
+    return out
+
+
+def multiview_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Per-sample depth factor [n] of the multiview correction of view `index`'s samples (see the
+    module docstring); NaN = drop the sample."""
+    view = views[index]
+    points, _ = backproject(view, rows, cols)
+    centre = view.c2w[:3, 3]
+    others = [v for j, v in enumerate(views) if j != index]
+    observers = np.zeros(len(rows), dtype=np.int64)
+    for other in others:
+        observers += np.isfinite(_log_ratios(other, points))
+
+    def cost(log_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Truncated costs [n,G] and agreeing views [n,G] of the samples moved by exp(log_t) [n,G]."""
+        moved = centre + (points - centre)[:, None, :] * np.exp(log_t)[..., None]
+        total, agree = np.zeros(log_t.shape), np.zeros(log_t.shape, dtype=np.int64)
+        for other in others:
+            lr = _log_ratios(other, moved)
+            good = np.abs(lr) < MV_AGREE  # NaN compares False
+            total += np.where(good, lr * lr, MV_AGREE**2)
+            agree += good
+        return total, agree
+
+    coarse = np.linspace(-MV_RANGE, MV_RANGE, MV_STEPS)
+    step = coarse[1] - coarse[0]
+    c_cost, _ = cost(np.broadcast_to(coarse, (len(rows), MV_STEPS)))
+    best = coarse[c_cost.argmin(1)]
+    fine = best[:, None] + np.linspace(-step, step, MV_STEPS)[None, :]
+    f_cost, f_agree = cost(fine)
+    pick = f_cost.argmin(1)
+    factor = np.exp(fine[np.arange(len(rows)), pick])
+    confirmed = f_agree[np.arange(len(rows)), pick] > 0
+    factor[~confirmed & (observers >= MV_MIN_OBSERVERS)] = np.nan
+    factor[~confirmed & (observers < MV_MIN_OBSERVERS)] = 1.0
+    return factor
+
+
 def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
     """World normals [N,3] of points from the prior normals of the views that see them (mean of the
     unit normals, camera-facing in each view); NaN rows where no view sees a point."""
@@ -144,9 +217,9 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
                correction: str = "none") -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
-    `correction` "none" (paper) or "sfm-local"."""
-    if correction not in ("none", "sfm-local"):
-        raise ValueError(f"init_depth_correction: expected 'none' or 'sfm-local', got {correction!r}")
+    `correction` "none" (paper), "sfm-local" or "multiview"."""
+    if correction not in ("none", "sfm-local", "multiview"):
+        raise ValueError(f"init_depth_correction: expected 'none', 'sfm-local' or 'multiview', got {correction!r}")
     rng = np.random.default_rng(seed)
     sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
     sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
@@ -156,16 +229,22 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
         return InitPoints(sfm_xyz, sfm_rgb, orient_points(sfm_xyz, views) if use_normals else None)
     cap = min(max_points, per_image * len(views))
     xyz, rgb, nrm = [], [], []
-    for view in views:
+    for index, view in enumerate(views):
         h, w = view.depth.shape
         valid = view.depth > 0
         if view.mask is not None:
             valid &= view.mask
         r, c = sample_centre_pixels(w, h, per_image, valid, rng)
+        if correction == "multiview" and len(views) > 1:
+            factor = multiview_correction(views, index, r, c)
+            keep = np.isfinite(factor)
+            r, c, factor = r[keep], c[keep], factor[keep]
         p, n = backproject(view, r, c)
+        centre = view.c2w[:3, 3]
         if correction == "sfm-local" and len(sfm_xyz):
-            centre = view.c2w[:3, 3]
             p = centre + (p - centre) * local_correction(view, sfm_xyz, r, c)[:, None]
+        elif correction == "multiview" and len(views) > 1:
+            p = centre + (p - centre) * factor[:, None]
         xyz.append(p)
         nrm.append(n)
         rgb.append(view.image[r, c].astype(np.float64))
