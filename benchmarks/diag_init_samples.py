@@ -49,7 +49,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], sfm: np.ndarray
         h, w = view.depth.shape
         rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
         if correction == "multiview":
-            factor = init.multiview_correction(views, i, rows, cols)
+            factor = init.multiview_correction(views, i, init.backproject(view, rows, cols)[0])
         elif correction == "sfm-local":
             factor = init.local_correction(view, sfm, rows, cols)
         else:

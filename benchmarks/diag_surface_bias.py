@@ -193,6 +193,7 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
             a_true = mask.double().sum()
             edge = mask ^ F.max_pool2d(mask[None, None].double(), 3, 1, 1)[0, 0].bool()
             sil.append(float((a_pred - a_true) / edge.sum().clamp_min(1)))
+    sigma2 = log_scales.detach().exp()[keep].prod(-1)  # the surfels' std², geometric mean of the axes
     result = {
         "lowpass": lowpass, "layer_px": args.layer_px, "width": w, "steps": args.steps, "supersample": args.supersample,
         "background": args.background, "dssim": args.dssim, "distortion": args.distortion,
@@ -201,8 +202,8 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         "silhouette_px": round(float(np.median(sil)), 3),
         # a flat surfel's colour drawn on its tangent plane appears shifted towards the limb as on a sphere
         # larger by sigma^2 / 2R (R = 1 here): the photometric fit's inward shift of a curved surface
-        "surfel_sigma_px": round(float(log_scales.exp()[keep].prod(-1).sqrt().median()) / pixel, 3),
-        "sagitta_px": round(float(log_scales.exp()[keep].prod(-1).median()) / 2 / pixel, 3),
+        "surfel_sigma_px": round(float(sigma2.sqrt().median()) / pixel, 3),
+        "sagitta_px": round(float(sigma2.median()) / 2 / pixel, 3),
     }
     for name in bins:
         result[f"{name}_depth_px"] = [round(float(torch.cat(b).median()), 3) if torch.cat(b).numel() else None

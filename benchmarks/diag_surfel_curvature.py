@@ -26,22 +26,19 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import torch
+from diag_surface_offset import _scene_frame, _surfels
 from scipy.spatial import cKDTree
 
 from sugar2d_method.eval.mesh_metrics import sample_surface
 from sugar2d_method.eval.object_crop import ObjectRegion, object_centre, pixel_footprint
 from sugar2d_method.eval.oracle import load_transforms
-from sugar2d_method.frames import to_original_frame
 
 
 def run_surfels(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres (scene frame), axis stds (scene units) and opacities of a run's last checkpoint."""
-    ckpt = sorted((run / "nerfstudio_models").glob("*.ckpt"))[-1]
-    state = torch.load(ckpt, map_location="cpu", weights_only=False)["pipeline"]
-    g = {k.split(".")[-1]: v for k, v in state.items() if "gauss_params" in k}
-    tr = json.loads((run / "dataparser_transforms.json").read_text())
-    means = to_original_frame(g["means"].numpy(), np.asarray(tr["transform"]), float(tr["scale"]))
-    return means, np.exp(g["scales"].numpy()) / float(tr["scale"]), torch.sigmoid(g["opacities"][:, 0]).numpy()
+    g = _surfels(run)
+    scale = float(json.loads((run / "dataparser_transforms.json").read_text())["scale"])
+    return _scene_frame(run, g["means"].numpy()), np.exp(g["scales"].numpy()) / scale, torch.sigmoid(g["opacities"][:, 0]).numpy()
 
 
 def mean_curvature(points: np.ndarray, normals: np.ndarray, tree: cKDTree, at: np.ndarray, radius: float) -> np.ndarray:

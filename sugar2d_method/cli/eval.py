@@ -120,6 +120,15 @@ def table(m: MeshMetrics, flat: Optional[Flatness] = None, pixel: Optional[float
     return "\n".join(lines)
 
 
+def offset_in_pixels(meta: dict, region: Optional[ObjectRegion], gt_vertices: np.ndarray, m: MeshMetrics,
+                     res_scale: float, extra: dict) -> float:
+    """The training pixel at the object (image pixel / `res_scale`); adds it and the signed offset in
+    those pixels to `extra`."""
+    pixel = pixel_footprint(meta, object_centre(region, gt_vertices)) / res_scale
+    extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
+    return pixel
+
+
 def report(result: dict, text: str, json_path: Optional[Path]) -> None:
     if json_path is not None and str(json_path) == "-":
         print(json.dumps(result, indent=2))
@@ -145,9 +154,7 @@ def entrypoint() -> None:
             extra = flat.as_dict() if flat is not None else {}
             if not cmd.res_scale > 0:
                 raise ValueError(f"--res-scale: expected a positive camera-res-scale-factor, got {cmd.res_scale}")
-            pixel = pixel_footprint(meta, object_centre(region, gt_v)) / cmd.res_scale if meta is not None else None
-            if pixel:
-                extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
+            pixel = offset_in_pixels(meta, region, gt_v, m, cmd.res_scale, extra) if meta is not None else None
             report({"gt": str(cmd.gt), "pred": str(cmd.pred), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)
         elif isinstance(cmd, DTUCmd):
             r = evaluate_dtu(cmd.scan, cmd.mesh, cmd.dtu_root, cmd.masks, cmd.cameras)
@@ -175,8 +182,7 @@ def entrypoint() -> None:
             flat = ground_flatness(np.asarray(mesh.vertices), np.asarray(mesh.triangles), region, cmd.samples) if region else None
             extra = flat.as_dict() if flat is not None else {}
             gt = o3d.io.read_triangle_mesh(str(cmd.scene / meta["sugar2d_synth"]["gt_mesh"]))
-            pixel = pixel_footprint(meta, object_centre(region, np.asarray(gt.vertices)))
-            extra.update(pixel_size=pixel, signed_offset_median_px=m.signed_offset_median / pixel)
+            pixel = offset_in_pixels(meta, region, np.asarray(gt.vertices), m, 1.0, extra)
             report({"scene": str(cmd.scene), "tsdf": vars(settings), **m.as_dict(), **extra}, table(m, flat, pixel), cmd.json)
 
     run_cli("sugar2d-eval", main)

@@ -149,14 +149,13 @@ def _log_ratios(view: PriorView, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def multiview_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-    """Per-sample depth factor [n] of the multiview correction of view `index`'s samples (see the
-    module docstring); NaN = drop the sample."""
-    view = views[index]
-    points, _ = backproject(view, rows, cols)
-    centre = view.c2w[:3, 3]
+def multiview_correction(views: Sequence[PriorView], index: int, points: np.ndarray) -> np.ndarray:
+    """Per-sample depth factor [n] of the multiview correction of view `index`'s samples, back-projected
+    to world `points` [n,3] (see the module docstring); NaN = drop the sample."""
+    n = len(points)
+    centre = views[index].c2w[:3, 3]
     others = [v for j, v in enumerate(views) if j != index]
-    observers = np.zeros(len(rows), dtype=np.int64)
+    observers = np.zeros(n, dtype=np.int64)
     for other in others:
         observers += np.isfinite(_log_ratios(other, points))
 
@@ -173,13 +172,13 @@ def multiview_correction(views: Sequence[PriorView], index: int, rows: np.ndarra
 
     coarse = np.linspace(-MV_RANGE, MV_RANGE, MV_STEPS)
     step = coarse[1] - coarse[0]
-    c_cost, _ = cost(np.broadcast_to(coarse, (len(rows), MV_STEPS)))
+    c_cost, _ = cost(np.broadcast_to(coarse, (n, MV_STEPS)))
     best = coarse[c_cost.argmin(1)]
     fine = best[:, None] + np.linspace(-step, step, MV_STEPS)[None, :]
     f_cost, f_agree = cost(fine)
     pick = f_cost.argmin(1)
-    factor = np.exp(fine[np.arange(len(rows)), pick])
-    confirmed = f_agree[np.arange(len(rows)), pick] > 0
+    factor = np.exp(fine[np.arange(n), pick])
+    confirmed = f_agree[np.arange(n), pick] > 0
     factor[~confirmed & (observers >= MV_MIN_OBSERVERS)] = np.nan
     factor[~confirmed & (observers < MV_MIN_OBSERVERS)] = 1.0
     return factor
@@ -235,15 +234,16 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
         if view.mask is not None:
             valid &= view.mask
         r, c = sample_centre_pixels(w, h, per_image, valid, rng)
-        if correction == "multiview" and len(views) > 1:
-            factor = multiview_correction(views, index, r, c)
-            keep = np.isfinite(factor)
-            r, c, factor = r[keep], c[keep], factor[keep]
         p, n = backproject(view, r, c)
-        centre = view.c2w[:3, 3]
+        factor = None
         if correction == "sfm-local" and len(sfm_xyz):
-            p = centre + (p - centre) * local_correction(view, sfm_xyz, r, c)[:, None]
+            factor = local_correction(view, sfm_xyz, r, c)
         elif correction == "multiview" and len(views) > 1:
+            factor = multiview_correction(views, index, p)
+            keep = np.isfinite(factor)
+            r, c, p, n, factor = r[keep], c[keep], p[keep], n[keep], factor[keep]
+        if factor is not None:
+            centre = view.c2w[:3, 3]
             p = centre + (p - centre) * factor[:, None]
         xyz.append(p)
         nrm.append(n)
