@@ -4,9 +4,9 @@ Draws the paper's centre-weighted samples (1000 per view, `stage1/init.py`) from
 the scene's views, in the scene's own frame, and applies each `init-depth-correction` to them, then compares
 each sample's depth with the GT depth of its pixel (`gt/depth`): the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
-and the samples dropped. Needs the scene's images, priors, SfM points and GT maps.
+and the samples dropped and moved. Needs the scene's images, priors, SfM points and GT maps.
 
-  python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview]
+  python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
 """
 
 from __future__ import annotations
@@ -43,25 +43,27 @@ def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray]]:
 
 def sample_errors(views: list[PriorView], gts: list[np.ndarray], sfm: np.ndarray, correction: str, per_image: int) -> dict:
     rng = np.random.default_rng(0)
-    errors, drawn, kept = [], 0, 0
+    errors, drawn, kept, moved = [], 0, 0, 0
     start = time.time()
     for i, view in enumerate(views):
         h, w = view.depth.shape
         rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
         if correction == "multiview":
             factor = init.multiview_correction(views, i, init.backproject(view, rows, cols)[0])
+        elif correction == "photometric":
+            factor = init.photometric_correction(views, i, rows, cols)
         elif correction == "sfm-local":
             factor = init.local_correction(view, sfm, rows, cols)
         else:
             factor = np.ones(len(rows))
         keep = np.isfinite(factor)
-        drawn, kept = drawn + len(rows), kept + int(keep.sum())
+        drawn, kept, moved = drawn + len(rows), kept + int(keep.sum()), moved + int((factor[keep] != 1).sum())
         gt = gts[i][rows[keep], cols[keep]]
         depth = view.depth[rows[keep], cols[keep]] * factor[keep]
         errors.append(np.where(gt > 0, depth / np.maximum(gt, 1e-12) - 1, np.nan))
     e = np.concatenate(errors)
     ok = np.isfinite(e)
-    return {"correction": correction, "samples": drawn, "dropped": drawn - kept, "on_gt_sky": int((~ok).sum()),
+    return {"correction": correction, "samples": drawn, "dropped": drawn - kept, "moved": moved, "on_gt_sky": int((~ok).sum()),
             "abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
             "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean()),
             "seconds": round(time.time() - start, 1)}
@@ -70,7 +72,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], sfm: np.ndarray
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, required=True)
-    ap.add_argument("--corrections", nargs="+", default=["none", "sfm-local", "multiview"])
+    ap.add_argument("--corrections", nargs="+", default=["none", "sfm-local", "multiview", "photometric"])
     ap.add_argument("--per-image", type=int, default=1000)
     args = ap.parse_args()
     views, gts = scene_views(args.scene)

@@ -147,9 +147,10 @@ def test_sfm_local_correction_puts_samples_on_the_sfm_surface():
                    use_normals=False, correction="mvs")
 
 
-def _plane_view(centre: np.ndarray, error: tuple, w=80, h=60, seed=0) -> PriorView:
+def _plane_view(centre: np.ndarray, error: tuple, w=80, h=60, seed=0, textured=False) -> PriorView:
     """A camera at `centre` looking at the origin, over the ground plane z = 0, with a prior depth
-    off by the smooth per-view error (1 + a + b x/w + c y/h), a = error."""
+    off by the smooth per-view error (1 + a + b x/w + c y/h), a = error. The image is per-view noise,
+    or with `textured` the photo of a smooth texture on the plane (and the prior normal is the plane's)."""
     K = np.array([[50.0, 0, w / 2], [0, 50.0, h / 2], [0, 0, 1]])
     c2w = look_at_c2w_gl(centre) @ FLIP
     x, y = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
@@ -159,8 +160,15 @@ def _plane_view(centre: np.ndarray, error: tuple, w=80, h=60, seed=0) -> PriorVi
     prior = depth * (1 + a + b * (x / w - 0.5) + c * (y / h - 0.5))
     normal = np.zeros((h, w, 3), np.float32)
     normal[..., 2] = -1.0
-    return PriorView(K=K, c2w=c2w, image=np.random.default_rng(seed).uniform(size=(h, w, 3)).astype(np.float32),
-                     depth=prior.astype(np.float32), normal=normal, mask=None)
+    image = np.random.default_rng(seed).uniform(size=(h, w, 3)).astype(np.float32)
+    if textured:
+        hit = c2w[:3, 3] + rays * depth[..., None]
+        freq = np.random.default_rng(99).normal(size=(12, 2)) * 8.0  # the same texture in every view
+        phase = np.random.default_rng(98).uniform(0, 2 * np.pi, 12)
+        grey = 0.5 + 0.4 * np.sin(hit[..., :2] @ freq.T + phase).mean(-1)
+        image = np.repeat(grey[..., None], 3, -1).astype(np.float32)
+        normal[:] = (c2w[:3, :3].T @ np.array([0.0, 0.0, 1.0])).astype(np.float32)  # faces the camera (above the plane)
+    return PriorView(K=K, c2w=c2w, image=image, depth=prior.astype(np.float32), normal=normal, mask=None)
 
 
 def test_multiview_correction_fuses_the_views_and_drops_what_none_confirms():
@@ -181,3 +189,25 @@ def test_multiview_correction_fuses_the_views_and_drops_what_none_confirms():
     assert np.median(height(fused)) < np.median(height(paper)) / 3  # the views' errors average out
     assert height(fused).max() < 0.3  # nothing from the patch (its samples lie 0.5-0.8 below): no view confirms it, all of them see it
     assert len(paper.means) - 600 < len(fused.means) < len(paper.means)  # few samples dropped beside the patch
+
+
+def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_the_rest():
+    rng = np.random.default_rng(6)
+    errors = rng.uniform(-0.04, 0.04, (12, 3))
+    errors[:, 0] -= errors[:, 0].mean()
+    views = []
+    for k in range(12):
+        az = 2 * np.pi * k / 12
+        views.append(_plane_view(np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5]), tuple(errors[k]), seed=k,
+                                 textured=True))
+    kwargs = dict(per_image=300, max_points=75000, use_depth=True, use_normals=False)
+    paper = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), **kwargs)
+    photo = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="photometric", **kwargs)
+    height = lambda init: np.abs(init.means[:, 2])  # noqa: E731  (distance to the true surface)
+    assert np.median(height(paper)) > 0.02
+    assert np.median(height(photo)) < np.median(height(paper)) / 5  # the photos place them, not the priors
+    assert len(photo.means) == len(paper.means)  # nothing dropped
+    for view in views:  # a textureless surface: the photos cannot decide, the samples keep their prior depth
+        view.image[:] = 0.5
+    flat = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="photometric", **kwargs)
+    np.testing.assert_allclose(flat.means, paper.means)

@@ -32,6 +32,18 @@ independent, so the agreeing views' median replaces the sample's own error. A sa
 view confirms within `MV_AGREE` although at least `MV_MIN_OBSERVERS` views see its pixel is dropped:
 it lies inside or behind a surface (a depth edge blurred towards the background, a point behind
 the object) or in free space; samples seen by fewer views keep their depth.
+
+With `correction="photometric"` (not in the paper) the photos decide, as a plane sweep of multi-view
+stereo does: a sample's depth factor t is searched over ±`PH_RANGE` in log depth (`PH_STEPS` grid
+points, then as many within one step of the best), and at each t a (2`PH_HALF`+1)² patch around the
+sample, on the plane through the moved point with the prior normal (fronto-parallel where the prior
+has none), is projected into the `PH_NEIGHBOURS` views nearest in viewing direction; the cost is 1
+minus the mean of the best `PH_BEST` normalised cross-correlations (NCC) of the grey patches, so a
+neighbour that is occluded there or sees a highlight does not count. A sample moves only where its
+own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches `PH_MIN_NCC`; the rest
+(textureless surfaces, occlusion in most neighbours) keep their prior depth, so nothing is dropped.
+The prior's error is smooth and a few % of the depth, several pixels of parallax; the photos place a
+textured sample to a fraction of a pixel.
 """
 
 from __future__ import annotations
@@ -55,6 +67,15 @@ MV_RANGE = 0.15  # multiview correction: the depth factor is searched within exp
 MV_STEPS = 31  # ... on this many grid points, then as many again within one coarse step of the best
 MV_AGREE = 0.05  # ... another view agrees where |log(d_j / z_j)| < this (a few % error per prior view)
 MV_MIN_OBSERVERS = 3  # ... a sample that no view confirms although this many see its pixel is dropped
+PH_RANGE = 0.1  # photometric correction: the depth factor is searched within exp(±this)
+PH_STEPS = 41  # ... on this many grid points, then as many again within one coarse step of the best
+PH_HALF = 3  # ... patch half-size in pixels (7×7)
+PH_NEIGHBOURS = 6  # ... views nearest in viewing direction (within PH_MAX_ANGLE_DEG) that are compared
+PH_MAX_ANGLE_DEG = 60.0  # ... the largest angle between the two views' optical axes
+PH_BEST = 3  # ... the best this many NCCs are averaged (occlusion, highlights)
+PH_MIN_NCC = 0.5  # ... a sample moves only where that mean reaches this
+PH_MIN_STD = 0.02  # ... and its own patch's grey std reaches this (texture; images in [0, 1])
+PH_CHUNK = 256  # samples per batch (memory)
 
 
 @dataclass
@@ -184,6 +205,106 @@ def multiview_correction(views: Sequence[PriorView], index: int, points: np.ndar
     return factor
 
 
+def _neighbour_views(views: Sequence[PriorView], index: int) -> list[int]:
+    """Indices of up to `PH_NEIGHBOURS` other views nearest to view `index` in optical-axis angle,
+    within `PH_MAX_ANGLE_DEG` and not at the same place."""
+    axis = views[index].c2w[:3, 2]
+    centre = views[index].c2w[:3, 3]
+    scored = []
+    for j, other in enumerate(views):
+        if j == index or np.linalg.norm(other.c2w[:3, 3] - centre) < 1e-9:
+            continue
+        angle = np.degrees(np.arccos(np.clip(axis @ other.c2w[:3, 2], -1.0, 1.0)))
+        if angle <= PH_MAX_ANGLE_DEG:
+            scored.append((angle, j))
+    return [j for _, j in sorted(scored)[:PH_NEIGHBOURS]]
+
+
+def _grey(view: PriorView):
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(view.image, dtype=np.float32).mean(-1))[None, None]
+
+
+def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+    """Per-sample depth factor [n] of the photometric correction of view `index`'s samples at pixels
+    (rows, cols) (see the module docstring); 1 where the photos do not decide."""
+    import torch
+    import torch.nn.functional as F
+
+    view = views[index]
+    n = len(rows)
+    factor = np.ones(n)
+    neighbours = _neighbour_views(views, index)
+    if len(neighbours) < PH_BEST or n == 0:
+        return factor
+    h, w = view.depth.shape
+    offsets = np.arange(-PH_HALF, PH_HALF + 1)
+    dv, du = [a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij")]  # [P]
+    ref_grey = _grey(view)[0, 0].numpy()
+    pr = np.clip(rows[:, None] + dv[None], 0, h - 1)
+    pc = np.clip(cols[:, None] + du[None], 0, w - 1)
+    ref = ref_grey[pr, pc].astype(np.float64)  # [n,P]
+    ref = ref - ref.mean(1, keepdims=True)
+    ref_std = np.sqrt((ref**2).mean(1))
+    textured = ref_std >= PH_MIN_STD
+    # patch points on the prior-normal plane through the sample, at depth factor 1: B [n,P,3] (camera frame)
+    Kinv = np.linalg.inv(view.K)
+    rays = np.stack([pc + 0.5, pr + 0.5, np.ones_like(pc, dtype=np.float64)], -1) @ Kinv.T  # [n,P,3]
+    ray0 = np.stack([cols + 0.5, rows + 0.5, np.ones(n)], -1) @ Kinv.T  # [n,3]
+    nrm = view.normal[rows, cols].astype(np.float64)
+    has_normal = np.linalg.norm(nrm, axis=1) > 0.5
+    nrm = np.where(has_normal[:, None], nrm, np.array([0.0, 0.0, -1.0]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = (nrm * ray0).sum(-1)[:, None] / (nrm[:, None, :] * rays).sum(-1)
+    rho = np.where(np.isfinite(rho), np.clip(rho, 0.5, 2.0), 1.0)  # grazing planes: clamp the slant
+    base = rays * (view.depth[rows, cols].astype(np.float64)[:, None, None] * rho[..., None])
+    greys = [_grey(views[j]) for j in neighbours]
+    maps = []  # per neighbour: M [3,3], b [3] with pixel_homogeneous = t · M B + b
+    for j in neighbours:
+        other = views[j]
+        w2c = np.linalg.inv(other.c2w)
+        maps.append((other.K @ w2c[:3, :3] @ view.c2w[:3, :3], other.K @ (w2c[:3, :3] @ view.c2w[:3, 3] + w2c[:3, 3]),
+                     other.depth.shape))
+    ref_t = torch.from_numpy(ref / np.maximum(ref_std, 1e-12)[:, None]).float()  # [n,P] unit-variance
+
+    def mean_ncc(sel: np.ndarray, log_t: np.ndarray) -> np.ndarray:
+        """Mean of the best PH_BEST NCCs [s,G] of samples `sel` at depth factors exp(log_t) [s,G]."""
+        t = torch.from_numpy(np.exp(log_t)).float()[:, :, None, None]  # [s,G,1,1]
+        scores = []
+        for (M, b, (hj, wj)), grey in zip(maps, greys):
+            mb = torch.from_numpy(base[sel] @ M.T).float()[:, None]  # [s,1,P,3]
+            hom = t * mb + torch.from_numpy(b).float()
+            z = hom[..., 2]
+            u, v = hom[..., 0] / z.clamp_min(1e-9), hom[..., 1] / z.clamp_min(1e-9)
+            grid = torch.stack([2 * u / wj - 1, 2 * v / hj - 1], -1).reshape(1, -1, 1, 2)
+            vals = F.grid_sample(grey, grid, mode="bilinear", padding_mode="border", align_corners=False)
+            vals = vals.reshape(z.shape).double()  # [s,G,P]
+            vals = vals - vals.mean(-1, keepdim=True)
+            std = vals.pow(2).mean(-1).sqrt()
+            ncc = (vals * ref_t[sel][:, None].double()).mean(-1) / std.clamp_min(1e-6)
+            centre = hom[..., PH_HALF * (2 * PH_HALF + 1) + PH_HALF, :]
+            cu, cv = centre[..., 0] / centre[..., 2].clamp_min(1e-9), centre[..., 1] / centre[..., 2].clamp_min(1e-9)
+            inside = (centre[..., 2] > 1e-9) & (cu >= 0) & (cu < wj) & (cv >= 0) & (cv < hj) & (std > 1e-6)
+            scores.append(torch.where(inside, ncc, torch.full_like(ncc, -1.0)))
+        best = torch.stack(scores, -1).topk(PH_BEST, dim=-1).values.mean(-1)
+        return best.numpy()
+
+    coarse = np.linspace(-PH_RANGE, PH_RANGE, PH_STEPS)
+    step = coarse[1] - coarse[0]
+    todo = np.nonzero(textured)[0]
+    for start in range(0, len(todo), PH_CHUNK):
+        sel = todo[start:start + PH_CHUNK]
+        c_score = mean_ncc(sel, np.broadcast_to(coarse, (len(sel), PH_STEPS)))
+        best = coarse[c_score.argmax(1)]
+        fine = best[:, None] + np.linspace(-step, step, PH_STEPS)[None, :]
+        f_score = mean_ncc(sel, fine)
+        pick = f_score.argmax(1)
+        good = f_score[np.arange(len(sel)), pick] >= PH_MIN_NCC
+        factor[sel[good]] = np.exp(fine[np.arange(len(sel)), pick][good])
+    return factor
+
+
 def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
     """World normals [N,3] of points from the prior normals of the views that see them (mean of the
     unit normals, camera-facing in each view); NaN rows where no view sees a point."""
@@ -216,9 +337,10 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
                correction: str = "none") -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
-    `correction` "none" (paper), "sfm-local" or "multiview"."""
-    if correction not in ("none", "sfm-local", "multiview"):
-        raise ValueError(f"init_depth_correction: expected 'none', 'sfm-local' or 'multiview', got {correction!r}")
+    `correction` "none" (paper), "sfm-local", "multiview" or "photometric"."""
+    if correction not in ("none", "sfm-local", "multiview", "photometric"):
+        raise ValueError("init_depth_correction: expected 'none', 'sfm-local', 'multiview' or 'photometric', "
+                         f"got {correction!r}")
     rng = np.random.default_rng(seed)
     sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
     sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
@@ -242,6 +364,8 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
             factor = multiview_correction(views, index, p)
             keep = np.isfinite(factor)
             r, c, p, n, factor = r[keep], c[keep], p[keep], n[keep], factor[keep]
+        elif correction == "photometric" and len(views) > 1:
+            factor = photometric_correction(views, index, r, c)
         if factor is not None:
             centre = view.c2w[:3, 3]
             p = centre + (p - centre) * factor[:, None]

@@ -56,7 +56,7 @@ class Sugar2DModelConfig(ModelConfig):
     depth_ratio: float = 1.0  # 2DGS surface depth = (1-r) expected + r median (DTU/TnT use 1)
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
-    init_depth_correction: Literal["none", "sfm-local", "multiview"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, or by the other views' prior depths (stage1/init.py)
+    init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
     init_max_points: int = 75000  # cap on the initial surfel count (paper §2.1)
     init_opacity: float = 0.1  # 2DGS initial opacity
