@@ -4,9 +4,10 @@ Draws the paper's centre-weighted samples (1000 per view, `stage1/init.py`) from
 the scene's views, in the scene's own frame, and applies each `init-depth-correction` to them, then compares
 each sample's depth with the GT depth of its pixel (`gt/depth`): the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
-and the samples dropped and moved. Needs the scene's images, priors, SfM points and GT maps.
+and the samples dropped and moved; the same on the object alone where the scene has masks. Needs the scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
+      [--ncc-thresholds 0.5 0.7 0.9]
 """
 
 from __future__ import annotations
@@ -25,10 +26,11 @@ from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.stage1 import init
 
 
-def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray]]:
-    """The scene's views with their priors (OpenCV cameras in the scene frame) and GT depths."""
+def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray], list[np.ndarray]]:
+    """The scene's views with their priors (OpenCV cameras in the scene frame), GT depths and object
+    masks (from `masks/`, all False where the scene has none; not used for sampling)."""
     meta = json.loads((scene / "transforms.json").read_text())
-    views, gts = [], []
+    views, gts, masks = [], [], []
     for frame in meta["frames"]:
         stem = Path(frame["file_path"]).stem
         K = np.array([[frame.get("fl_x", meta.get("fl_x")), 0, frame.get("cx", meta.get("cx"))],
@@ -38,12 +40,21 @@ def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray]]:
                                depth=np.load(scene / "priors" / "depth" / f"{stem}.npy"),
                                normal=np.load(scene / "priors" / "normal" / f"{stem}.npy"), mask=None))
         gts.append(np.load(scene / "gt" / "depth" / f"{stem}.npy"))
-    return views, gts
+        mask = scene / "masks" / f"{stem}.png"
+        masks.append(np.asarray(Image.open(mask).convert("L")) > 127 if mask.exists() else np.zeros(image.shape[:2], bool))
+    return views, gts, masks
 
 
-def sample_errors(views: list[PriorView], gts: list[np.ndarray], sfm: np.ndarray, correction: str, per_image: int) -> dict:
+def _stats(e: np.ndarray) -> dict:
+    ok = np.isfinite(e)
+    return {"abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
+            "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean())}
+
+
+def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], sfm: np.ndarray,
+                  correction: str, per_image: int) -> dict:
     rng = np.random.default_rng(0)
-    errors, drawn, kept, moved = [], 0, 0, 0
+    errors, on_object, drawn, kept, moved = [], [], 0, 0, 0
     start = time.time()
     for i, view in enumerate(views):
         h, w = view.depth.shape
@@ -61,24 +72,60 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], sfm: np.ndarray
         gt = gts[i][rows[keep], cols[keep]]
         depth = view.depth[rows[keep], cols[keep]] * factor[keep]
         errors.append(np.where(gt > 0, depth / np.maximum(gt, 1e-12) - 1, np.nan))
-    e = np.concatenate(errors)
-    ok = np.isfinite(e)
-    return {"correction": correction, "samples": drawn, "dropped": drawn - kept, "moved": moved, "on_gt_sky": int((~ok).sum()),
-            "abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
-            "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean()),
-            "seconds": round(time.time() - start, 1)}
+        on_object.append(masks[i][rows[keep], cols[keep]])
+    e, obj = np.concatenate(errors), np.concatenate(on_object)
+    out = {"correction": correction, "samples": drawn, "dropped": drawn - kept, "moved": moved,
+           "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e)}
+    if obj.any():
+        out["object"] = {"samples": int(obj.sum()), **_stats(e[obj])}
+    return {**out, "seconds": round(time.time() - start, 1)}
+
+
+def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], per_image: int,
+                      thresholds: list[float]) -> list[dict]:
+    """The photometric correction at each NCC threshold (one plane sweep, the same samples as above):
+    the samples' errors, and among the samples it moves the share that it moves the wrong way
+    (|error| grows by more than 2% of the depth: a false match)."""
+    rng = np.random.default_rng(0)
+    before, best, score, on_object = [], [], [], []
+    for i, view in enumerate(views):
+        h, w = view.depth.shape
+        rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
+        factor, ncc = init.photometric_search(views, i, rows, cols)
+        gt = gts[i][rows, cols]
+        e = np.where(gt > 0, view.depth[rows, cols] / np.maximum(gt, 1e-12) - 1, np.nan)
+        before.append(e)
+        best.append((1 + e) * factor - 1)
+        score.append(ncc)
+        on_object.append(masks[i][rows, cols])
+    e0, e1, ncc, obj = (np.concatenate(a) for a in (before, best, score, on_object))
+    rows = []
+    for t in thresholds:
+        move = ncc >= t
+        e = np.where(move, e1, e0)
+        wrong = move & np.isfinite(e0) & (np.abs(e1) > np.abs(e0) + 0.02)
+        row = {"correction": "photometric", "min_ncc": t, "moved": int(move.sum()), "moved_wrong": int(wrong.sum()), **_stats(e)}
+        if obj.any():
+            row["object"] = {"moved": int((move & obj).sum()), "moved_wrong": int((wrong & obj).sum()), **_stats(e[obj])}
+        rows.append(row)
+    return rows
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", type=Path, required=True)
-    ap.add_argument("--corrections", nargs="+", default=["none", "sfm-local", "multiview", "photometric"])
+    ap.add_argument("--corrections", nargs="*", default=["none", "sfm-local", "multiview", "photometric"])
     ap.add_argument("--per-image", type=int, default=1000)
+    ap.add_argument("--ncc-thresholds", type=float, nargs="*", default=[],
+                    help="also sweep the photometric correction's PH_MIN_NCC over these")
     args = ap.parse_args()
-    views, gts = scene_views(args.scene)
+    views, gts, masks = scene_views(args.scene)
     sfm = np.asarray(o3d.io.read_point_cloud(str(args.scene / "sparse_pc.ply")).points)
     for correction in args.corrections:
-        print(json.dumps(sample_errors(views, gts, sfm, correction, args.per_image)), flush=True)
+        print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image)), flush=True)
+    if args.ncc_thresholds:
+        for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds):
+            print(json.dumps(row), flush=True)
 
 
 if __name__ == "__main__":

@@ -229,15 +229,24 @@ def _grey(view: PriorView):
 def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Per-sample depth factor [n] of the photometric correction of view `index`'s samples at pixels
     (rows, cols) (see the module docstring); 1 where the photos do not decide."""
+    factor, score = photometric_search(views, index, rows, cols)
+    return np.where(score >= PH_MIN_NCC, factor, 1.0)
+
+
+def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
+                       cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plane sweep of the photometric correction: per sample the best depth factor [n] and its
+    mean NCC of the best `PH_BEST` neighbours [n] (-1 where the patch has no texture or too few
+    neighbours exist)."""
     import torch
     import torch.nn.functional as F
 
     view = views[index]
     n = len(rows)
-    factor = np.ones(n)
+    factor, score = np.ones(n), np.full(n, -1.0)
     neighbours = _neighbour_views(views, index)
     if len(neighbours) < PH_BEST or n == 0:
-        return factor
+        return factor, score
     h, w = view.depth.shape
     offsets = np.arange(-PH_HALF, PH_HALF + 1)
     dv, du = [a.ravel() for a in np.meshgrid(offsets, offsets, indexing="ij")]  # [P]
@@ -300,9 +309,9 @@ def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndar
         fine = best[:, None] + np.linspace(-step, step, PH_STEPS)[None, :]
         f_score = mean_ncc(sel, fine)
         pick = f_score.argmax(1)
-        good = f_score[np.arange(len(sel)), pick] >= PH_MIN_NCC
-        factor[sel[good]] = np.exp(fine[np.arange(len(sel)), pick][good])
-    return factor
+        factor[sel] = np.exp(fine[np.arange(len(sel)), pick])
+        score[sel] = f_score[np.arange(len(sel)), pick]
+    return factor, score
 
 
 def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
