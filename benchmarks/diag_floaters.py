@@ -26,10 +26,11 @@ from sugar2d_method.eval.oracle import load_transforms
 
 
 def floaters(scene: Path, mesh: Path, samples: int, blobs: int) -> dict:
-    region = ObjectRegion.from_meta(load_transforms(scene))
+    meta = load_transforms(scene)
+    region = ObjectRegion.from_meta(meta)
     if region is None:
         raise ValueError(f"--scene: {scene} has no ground region (not a sugar2d-synth pathtrace scene)")
-    gt_v, gt_f = read_mesh(scene / "gt_mesh.ply", "scene")
+    gt_v, gt_f = read_mesh(scene / meta["sugar2d_synth"]["gt_mesh"], "scene")
     pr_v, pr_f = read_mesh(mesh, "mesh")
     points, _ = sample_surface(pr_v, crop_object(pr_v, pr_f, region), samples, np.random.default_rng(0))
     d, _ = distance_to_surface(points, gt_v, gt_f)

@@ -51,6 +51,13 @@ def _stats(e: np.ndarray) -> dict:
             "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean())}
 
 
+def _relative_error(view: PriorView, gt_depth: np.ndarray, rows: np.ndarray, cols: np.ndarray,
+                    factor: np.ndarray) -> np.ndarray:
+    """d / d_GT - 1 of the samples at (rows, cols) with their depth scaled by `factor`; NaN on GT sky."""
+    gt = gt_depth[rows, cols]
+    return np.where(gt > 0, view.depth[rows, cols] * factor / np.maximum(gt, 1e-12) - 1, np.nan)
+
+
 def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], sfm: np.ndarray,
                   correction: str, per_image: int) -> dict:
     rng = np.random.default_rng(0)
@@ -69,9 +76,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
             factor = np.ones(len(rows))
         keep = np.isfinite(factor)
         drawn, kept, moved = drawn + len(rows), kept + int(keep.sum()), moved + int((factor[keep] != 1).sum())
-        gt = gts[i][rows[keep], cols[keep]]
-        depth = view.depth[rows[keep], cols[keep]] * factor[keep]
-        errors.append(np.where(gt > 0, depth / np.maximum(gt, 1e-12) - 1, np.nan))
+        errors.append(_relative_error(view, gts[i], rows[keep], cols[keep], factor[keep]))
         on_object.append(masks[i][rows[keep], cols[keep]])
     e, obj = np.concatenate(errors), np.concatenate(on_object)
     out = {"correction": correction, "samples": drawn, "dropped": drawn - kept, "moved": moved,
@@ -92,10 +97,8 @@ def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list
         h, w = view.depth.shape
         rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
         factor, ncc = init.photometric_search(views, i, rows, cols)
-        gt = gts[i][rows, cols]
-        e = np.where(gt > 0, view.depth[rows, cols] / np.maximum(gt, 1e-12) - 1, np.nan)
-        before.append(e)
-        best.append((1 + e) * factor - 1)
+        before.append(_relative_error(view, gts[i], rows, cols, np.ones(len(rows))))
+        best.append(_relative_error(view, gts[i], rows, cols, factor))
         score.append(ncc)
         on_object.append(masks[i][rows, cols])
     e0, e1, ncc, obj = (np.concatenate(a) for a in (before, best, score, on_object))

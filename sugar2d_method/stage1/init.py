@@ -280,6 +280,7 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
     def mean_ncc(sel: np.ndarray, log_t: np.ndarray) -> np.ndarray:
         """Mean of the best PH_BEST NCCs [s,G] of samples `sel` at depth factors exp(log_t) [s,G]."""
         t = torch.from_numpy(np.exp(log_t)).float()[:, :, None, None]  # [s,G,1,1]
+        ref_sel = ref_t[sel][:, None].double()  # [s,1,P]
         scores = []
         for (M, b, (hj, wj)), grey in zip(maps, greys):
             mb = torch.from_numpy(base[sel] @ M.T).float()[:, None]  # [s,1,P,3]
@@ -291,7 +292,7 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
             vals = vals.reshape(z.shape).double()  # [s,G,P]
             vals = vals - vals.mean(-1, keepdim=True)
             std = vals.pow(2).mean(-1).sqrt()
-            ncc = (vals * ref_t[sel][:, None].double()).mean(-1) / std.clamp_min(1e-6)
+            ncc = (vals * ref_sel).mean(-1) / std.clamp_min(1e-6)
             centre = hom[..., PH_HALF * (2 * PH_HALF + 1) + PH_HALF, :]
             cu, cv = centre[..., 0] / centre[..., 2].clamp_min(1e-9), centre[..., 1] / centre[..., 2].clamp_min(1e-9)
             inside = (centre[..., 2] > 1e-9) & (cu >= 0) & (cu < wj) & (cv >= 0) & (cv < hj) & (std > 1e-6)
