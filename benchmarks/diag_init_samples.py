@@ -7,7 +7,7 @@ each sample's depth with the GT depth of its pixel (`gt/depth`): the median and 
 and the samples dropped and moved; the same on the object alone where the scene has masks. Needs the scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
-      [--ncc-thresholds 0.5 0.7 0.9]
+      [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges]
 """
 
 from __future__ import annotations
@@ -58,14 +58,19 @@ def _relative_error(view: PriorView, gt_depth: np.ndarray, rows: np.ndarray, col
     return np.where(gt > 0, view.depth[rows, cols] * factor / np.maximum(gt, 1e-12) - 1, np.nan)
 
 
+def _drawable(view: PriorView, skip_depth_edges: bool) -> np.ndarray:
+    """The pixels stage 1 draws its samples from (`prior_init`'s, without masks)."""
+    return (view.depth > 0) & ~init.depth_edges(view.depth) if skip_depth_edges else view.depth > 0
+
+
 def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], sfm: np.ndarray,
-                  correction: str, per_image: int) -> dict:
+                  correction: str, per_image: int, skip_depth_edges: bool) -> dict:
     rng = np.random.default_rng(0)
     errors, on_object, drawn, kept, moved = [], [], 0, 0, 0
     start = time.time()
     for i, view in enumerate(views):
         h, w = view.depth.shape
-        rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
+        rows, cols = init.sample_centre_pixels(w, h, per_image, _drawable(view, skip_depth_edges), rng)
         if correction == "multiview":
             factor = init.multiview_correction(views, i, init.backproject(view, rows, cols)[0])
         elif correction == "photometric":
@@ -79,7 +84,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
         errors.append(_relative_error(view, gts[i], rows[keep], cols[keep], factor[keep]))
         on_object.append(masks[i][rows[keep], cols[keep]])
     e, obj = np.concatenate(errors), np.concatenate(on_object)
-    out = {"correction": correction, "samples": drawn, "dropped": drawn - kept, "moved": moved,
+    out = {"correction": correction, "skip_depth_edges": skip_depth_edges, "samples": drawn, "dropped": drawn - kept, "moved": moved,
            "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e)}
     if obj.any():
         out["object"] = {"samples": int(obj.sum()), **_stats(e[obj])}
@@ -87,7 +92,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
 
 
 def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], per_image: int,
-                      thresholds: list[float]) -> list[dict]:
+                      thresholds: list[float], skip_depth_edges: bool) -> list[dict]:
     """The photometric correction at each NCC threshold (one plane sweep, the same samples as above):
     the samples' errors, and among the samples it moves the share that it moves the wrong way
     (|error| grows by more than 2% of the depth: a false match)."""
@@ -95,7 +100,7 @@ def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list
     before, best, score, on_object = [], [], [], []
     for i, view in enumerate(views):
         h, w = view.depth.shape
-        rows, cols = init.sample_centre_pixels(w, h, per_image, view.depth > 0, rng)
+        rows, cols = init.sample_centre_pixels(w, h, per_image, _drawable(view, skip_depth_edges), rng)
         factor, ncc = init.photometric_search(views, i, rows, cols)
         before.append(_relative_error(view, gts[i], rows, cols, np.ones(len(rows))))
         best.append(_relative_error(view, gts[i], rows, cols, factor))
@@ -107,7 +112,7 @@ def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list
         move = ncc >= t
         e = np.where(move, e1, e0)
         wrong = move & np.isfinite(e0) & (np.abs(e1) > np.abs(e0) + 0.02)
-        row = {"correction": "photometric", "min_ncc": t, "moved": int(move.sum()), "moved_wrong": int(wrong.sum()), **_stats(e)}
+        row = {"correction": "photometric", "skip_depth_edges": skip_depth_edges, "min_ncc": t, "moved": int(move.sum()), "moved_wrong": int(wrong.sum()), **_stats(e)}
         if obj.any():
             row["object"] = {"moved": int((move & obj).sum()), "moved_wrong": int((wrong & obj).sum()), **_stats(e[obj])}
         rows.append(row)
@@ -121,13 +126,14 @@ def main() -> None:
     ap.add_argument("--per-image", type=int, default=1000)
     ap.add_argument("--ncc-thresholds", type=float, nargs="*", default=[],
                     help="also sweep the photometric correction's PH_MIN_NCC over these")
+    ap.add_argument("--skip-depth-edges", action="store_true", help="draw as init-skip-depth-edges does")
     args = ap.parse_args()
     views, gts, masks = scene_views(args.scene)
     sfm = np.asarray(o3d.io.read_point_cloud(str(args.scene / "sparse_pc.ply")).points)
     for correction in args.corrections:
-        print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image)), flush=True)
+        print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image, args.skip_depth_edges)), flush=True)
     if args.ncc_thresholds:
-        for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds):
+        for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds, args.skip_depth_edges):
             print(json.dumps(row), flush=True)
 
 

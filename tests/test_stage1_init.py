@@ -8,7 +8,8 @@ import torch
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
-from sugar2d_method.stage1.init import LOCAL_RADIUS, backproject, knn_scales, prior_init, quats_from_normals, sample_centre_pixels
+from sugar2d_method.stage1.init import (EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales, prior_init,
+                                        quats_from_normals, sample_centre_pixels)
 from tests.helpers import look_at_c2w_gl
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -211,3 +212,25 @@ def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_t
         view.image[:] = 0.5
     flat = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="photometric", **kwargs)
     np.testing.assert_allclose(flat.means, paper.means)
+
+
+def test_skip_depth_edges_draws_no_sample_beside_a_jump_of_the_prior_depth():
+    view = _plane_view(np.array([1.5, 0.0, 2.5]), (0.0, 0.0, 0.0))  # a slanted plane: smooth, kept
+    view.depth[20:40, 30:50] *= 1.3  # an occlusion edge
+    view.depth[:8] = 0.0  # no prior there (e.g. sky)
+    band = np.zeros(view.depth.shape, bool)
+    band[20 - EDGE_RADIUS:40 + EDGE_RADIUS, 30 - EDGE_RADIUS:50 + EDGE_RADIUS] = True
+    band[20 + EDGE_RADIUS:40 - EDGE_RADIUS, 30 + EDGE_RADIUS:50 - EDGE_RADIUS] = False
+    band[:8 + EDGE_RADIUS] = True
+    np.testing.assert_array_equal(depth_edges(view.depth), band)
+    kwargs = dict(per_image=1000, max_points=75000, use_depth=True, use_normals=False)
+
+    def pixels(init):
+        cam = (init.means - view.c2w[:3, 3]) @ view.c2w[:3, :3]
+        uv = cam @ view.K.T
+        return (uv[:, 1] / uv[:, 2]).astype(int), (uv[:, 0] / uv[:, 2]).astype(int)
+
+    paper = prior_init([view], np.zeros((0, 3)), np.zeros((0, 3)), **kwargs)
+    skipped = prior_init([view], np.zeros((0, 3)), np.zeros((0, 3)), skip_depth_edges=True, **kwargs)
+    assert band[pixels(paper)].sum() > 100  # the paper draws beside the edge ...
+    assert len(skipped.means) == 1000 and not band[pixels(skipped)].any()  # ... this draws elsewhere instead

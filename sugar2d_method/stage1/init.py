@@ -44,6 +44,16 @@ own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches 
 (textureless surfaces, occlusion in most neighbours) keep their prior depth, so nothing is dropped.
 The prior's error is smooth and a few % of the depth, several pixels of parallax; the photos place a
 textured sample to a fraction of a pixel.
+
+With `skip_depth_edges` (not in the paper) no sample is drawn within `EDGE_RADIUS` pixels of a jump in
+the prior depth (the window's largest and smallest valid depths differ by more than `EDGE_JUMP` in log
+depth; a pixel next to an invalid one counts too). A monocular network blurs its depth across an
+occlusion edge, so there the prior lies between the object and what is behind it, often beyond any
+correction's range, and those samples seed surfels inside the object and in free space. The window is
+the plane sweep's patch: where the prior depth jumps within it, one plane cannot describe the patch.
+The threshold is the photometric search range, so a smooth slant (a plane's inverse depth is affine
+in the pixel) is kept unless it is that steep, which leaves out only the most grazing ground near
+the horizon.
 """
 
 from __future__ import annotations
@@ -76,6 +86,8 @@ PH_BEST = 3  # ... the best this many NCCs are averaged (occlusion, highlights)
 PH_MIN_NCC = 0.5  # ... a sample moves only where that mean reaches this
 PH_MIN_STD = 0.02  # ... and its own patch's grey std reaches this (texture; images in [0, 1])
 PH_CHUNK = 256  # samples per batch (memory)
+EDGE_RADIUS = PH_HALF  # skip_depth_edges: half-size in pixels of the window around a sample
+EDGE_JUMP = PH_RANGE  # ... a jump is a log-depth range within the window above this
 
 
 @dataclass
@@ -107,6 +119,19 @@ def sample_centre_pixels(width: int, height: int, n: int, valid: Optional[np.nda
         cols.append(c[:need])
         need -= len(rows[-1])
     return np.concatenate(rows), np.concatenate(cols)
+
+
+def depth_edges(depth: np.ndarray) -> np.ndarray:
+    """[H,W] True where the valid (> 0) prior depth within `EDGE_RADIUS` pixels spans more than
+    `EDGE_JUMP` in log depth, or an invalid pixel lies that near (see the module docstring)."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+    valid = depth > 0
+    log_depth = np.log(np.where(valid, depth, 1.0))
+    size = 2 * EDGE_RADIUS + 1
+    high = maximum_filter(np.where(valid, log_depth, -np.inf), size=size, mode="nearest")
+    low = minimum_filter(np.where(valid, log_depth, np.inf), size=size, mode="nearest")
+    near_invalid = minimum_filter(valid.astype(np.uint8), size=size, mode="nearest") == 0
+    return near_invalid | (high - low > EDGE_JUMP)
 
 
 def backproject(view: PriorView, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -345,9 +370,10 @@ def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
 
 def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
-               correction: str = "none") -> InitPoints:
+               correction: str = "none", skip_depth_edges: bool = False) -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
-    `correction` "none" (paper), "sfm-local", "multiview" or "photometric"."""
+    `correction` "none" (paper), "sfm-local", "multiview" or "photometric"; `skip_depth_edges` draws
+    no sample near a jump of the prior depth."""
     if correction not in ("none", "sfm-local", "multiview", "photometric"):
         raise ValueError("init_depth_correction: expected 'none', 'sfm-local', 'multiview' or 'photometric', "
                          f"got {correction!r}")
@@ -363,6 +389,8 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
     for index, view in enumerate(views):
         h, w = view.depth.shape
         valid = view.depth > 0
+        if skip_depth_edges:
+            valid &= ~depth_edges(view.depth)
         if view.mask is not None:
             valid &= view.mask
         r, c = sample_centre_pixels(w, h, per_image, valid, rng)

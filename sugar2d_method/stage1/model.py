@@ -57,6 +57,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
     init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
+    init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
     init_max_points: int = 75000  # cap on the initial surfel count (paper §2.1)
     init_opacity: float = 0.1  # 2DGS initial opacity
@@ -173,7 +174,8 @@ class Sugar2DModel(Model):
         views = provider() if (uses_views and provider is not None) else []
         init = prior_init(views, xyz, rgb, self.config.init_pixels_per_image, self.config.init_max_points,
                           use_depth=self.config.init_depth_samples, use_normals=self.config.init_normals,
-                          seed=self.config.seed, correction=self.config.init_depth_correction)
+                          seed=self.config.seed, correction=self.config.init_depth_correction,
+                          skip_depth_edges=self.config.init_skip_depth_edges)
         if len(init.means) < 4 and "prior_views" in metadata and provider is None:
             # inference mode (no images loaded): the checkpoint replaces these placeholders
             return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
