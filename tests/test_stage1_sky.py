@@ -1,5 +1,5 @@
 """The learned sky (`background_mode sky`): directions through the pixel centres, a fitted sky
-gradient, and the model compositing it behind the surfels."""
+gradient, the model compositing it behind the surfels, and the sky alpha term from the prior."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from sugar2d_method.stage1.sky import SkyBackground, ray_directions
+from sugar2d_method.stage1.sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
 from tests.test_stage1_model import H, W, _cameras, _model
 
 
@@ -61,3 +61,64 @@ def test_model_composites_the_sky_behind_the_surfels():
     out["rgb"].sum().backward()
     assert model.sky.coeffs.grad is not None and float(model.sky.coeffs.grad.abs().sum()) > 0
     assert "sky" not in _model().get_param_groups()
+
+
+def _sky_above(h: int, w: int, rows: int) -> torch.Tensor:
+    """A prior depth [h,w,1]: none (beyond the far limit) in the top `rows`, 2.0 below."""
+    depth = torch.full((h, w, 1), 2.0)
+    depth[:rows] = 0.0
+    return depth
+
+
+def test_sky_labels_leave_out_the_edge_and_views_without_a_prior():
+    target, weight = sky_labels(_sky_above(12, 10, 5), margin_px=2)
+    assert torch.equal(target[:5], torch.zeros(5, 10)) and torch.equal(target[5:], torch.ones(7, 10))
+    # rows 3-4 (sky) and 5-6 (prior) lie within 2 px of the edge
+    assert torch.equal(weight[3:7], torch.zeros(4, 10))
+    assert torch.equal(weight[:3], torch.ones(3, 10)) and torch.equal(weight[7:], torch.ones(5, 10))
+    _, weight0 = sky_labels(_sky_above(12, 10, 5), margin_px=0)
+    assert torch.equal(weight0, torch.ones(12, 10))
+    # a view whose fit failed (no prior depth anywhere) says nothing about the sky
+    _, none = sky_labels(torch.zeros(12, 10, 1), margin_px=2)
+    assert float(none.sum()) == 0.0
+    # a view without sky: alpha 1 everywhere
+    target, weight = sky_labels(torch.ones(12, 10, 1), margin_px=2)
+    assert torch.equal(target, torch.ones(12, 10)) and torch.equal(weight, torch.ones(12, 10))
+
+
+def test_sky_alpha_loss_pushes_alpha_to_the_labels():
+    target, weight = sky_labels(_sky_above(12, 10, 5), margin_px=2)
+    alpha = torch.full((12, 10, 1), 0.5, requires_grad=True)
+    loss = sky_alpha_loss(alpha, target, weight)
+    assert abs(float(loss) - float(np.log(2.0))) < 1e-5  # BCE at 0.5
+    loss.backward()
+    g = alpha.grad[..., 0]
+    assert (g[:3] > 0).all() and (g[7:] < 0).all() and torch.equal(g[3:7], torch.zeros(4, 10))
+    perfect = torch.cat([torch.zeros(5, 10, 1), torch.ones(7, 10, 1)])
+    assert float(sky_alpha_loss(perfect, target, weight)) < 1e-3
+
+
+def test_model_sky_alpha_term_clears_the_prior_s_sky():
+    cams = _cameras()
+    batch = {"image": torch.zeros(H, W, 3, dtype=torch.uint8), "prior_depth": _sky_above(H, W, H // 2)}
+    model = _model(background_mode="sky", lambda_sky_alpha=1.0, sky_alpha_margin_px=1)
+    model.train()
+    with torch.no_grad():
+        model.gauss_params["opacities"].fill_(1.0)
+        model.gauss_params["scales"].add_(1.0)  # surfels cover the whole view
+    opt = torch.optim.Adam([model.gauss_params["opacities"]], lr=0.2)
+    def alpha_halves() -> tuple:
+        a = model.get_outputs(cams[0:1])["accumulation"][..., 0].detach()
+        return float(a[: H // 2 - 1].mean()), float(a[H // 2 + 1 :].mean())
+    top0, bottom0 = alpha_halves()
+    for _ in range(60):
+        opt.zero_grad()
+        losses = model.get_loss_dict(model.get_outputs(cams[0:1]), batch)
+        losses["sky_alpha"].backward()
+        opt.step()
+    top, bottom = alpha_halves()
+    assert top0 > 0.99 and bottom0 > 0.99
+    assert top < 0.3 and bottom > 0.7  # surfels that cover both halves stay where the prior has a depth
+    assert "sky_alpha" not in _model(background_mode="sky").get_loss_dict(model.get_outputs(cams[0:1]), batch)
+    with pytest.raises(ValueError, match="lambda_sky_alpha"):
+        _model(lambda_sky_alpha=0.05)

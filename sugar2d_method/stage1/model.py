@@ -35,7 +35,7 @@ from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfel
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
-from .sky import SkyBackground, ray_directions
+from .sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
 from .schedule import PAPER_ITERATIONS, PaperSchedule, RunSchedule, densify_window, scaled_schedule
 
@@ -75,6 +75,8 @@ class Sugar2DModelConfig(ModelConfig):
     background_color: Tuple[float, float, float] = (0.0, 0.0, 0.0)  # 2DGS: black background (eval, and training unless random)
     background_mode: Literal["auto", "fixed", "random", "sky"] = "auto"  # training background: "random" (2DGS --random_background) composites the target by alpha/mask; "sky" = a learned sky behind the surfels (stage1/sky.py, not in the paper); "auto" = random iff the scene has masks, else fixed
     sky_sh_degree: int = 3  # SH degree of the learned sky (background_mode sky)
+    lambda_sky_alpha: float = 0.0  # background_mode sky: weight of a BCE of the alpha against the prior's sky (0 beyond the far limit, 1 where a prior depth is; Street Gaussians' sky opacity loss uses 0.05; not in the paper; stage1/sky.py)
+    sky_alpha_margin_px: int = 3  # pixels this close to the prior's sky edge are left out of the sky alpha term (blurred prior edges)
     surfel_lowpass: Literal["2dgs", "coverage", "none"] = "2dgs"  # 2DGS Eq. 11 filter as is, scaled by the surfel's footprint, or none (rasterize_surfels lowpass)
     layer_tolerance_px: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer for the colour, layers this many pixel footprints deep (rasterize_surfels layer_tolerance = px / fx); 0 = 2DGS's sort-order blending
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
@@ -140,6 +142,9 @@ class Sugar2DModel(Model):
         self.random_background = uses_random_background(self.config.background_mode, metadata)
         self.densify_window = densify_window(self.config.densify_window, metadata)
         self.sky = SkyBackground(self.config.sky_sh_degree) if self.config.background_mode == "sky" else None
+        if self.config.lambda_sky_alpha > 0 and self.sky is None:
+            raise ValueError("pipeline.model.lambda_sky_alpha: the sky alpha term needs background_mode 'sky' "
+                             f"(got {self.config.background_mode!r})")
         self.dbscan_active = dbscan_applies(self.config.dbscan, self.config.dbscan_with_masks, self.random_background,
                                             bool(metadata.get("has_masks", False)))
         if self.config.dbscan and not self.dbscan_active:
@@ -354,6 +359,9 @@ class Sugar2DModel(Model):
                 outputs["normal_world"], outputs["depth_normal_world"])
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
+        if self.sky is not None and self.config.lambda_sky_alpha > 0 and "prior_depth" in batch:
+            target, weight = sky_labels(batch["prior_depth"].to(self.device), self.config.sky_alpha_margin_px)
+            losses["sky_alpha"] = self.config.lambda_sky_alpha * sky_alpha_loss(outputs["accumulation"], target, weight)
         return losses
 
     def get_image_metrics_and_images(self, outputs: Dict, batch: Dict) -> Tuple[Dict[str, float], Dict[str, Tensor]]:
