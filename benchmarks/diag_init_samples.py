@@ -2,7 +2,8 @@
 
 Draws the paper's centre-weighted samples (1000 per view, `stage1/init.py`) from the `priors/` of all
 the scene's views, in the scene's own frame, and applies each `init-depth-correction` to them, then compares
-each sample's depth with the GT depth of its pixel (`gt/depth`): the median and 90th percentile of
+each sample's depth with the GT depth of its pixel (`gt/depth`): the median of d / d_GT - 1 (signed, > 0 = too
+deep), the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
 and the samples dropped and moved; the same on the object alone where the scene has masks. Needs the scene's images, priors, SfM points and GT maps.
 
@@ -47,7 +48,7 @@ def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray], list[np
 
 def _stats(e: np.ndarray) -> dict:
     ok = np.isfinite(e)
-    return {"abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
+    return {"rel_median": float(np.median(e[ok])), "abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
             "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean())}
 
 

@@ -35,7 +35,7 @@ class Sugar2DTrainerConfig(TrainerConfig):
     refine_strict_2d_regularizers: bool = False  # Table 3: strict 2D plus the 2DGS regularisers
     refine_layer_tolerance_px: float = 0.0  # stage 2's layer_tolerance_px (EWA surface splatting's fuzzy z-buffer, in pixel footprints; 0 = sort order, as the paper)
     refine_vertex_motion: Literal["free", "normal"] = "free"  # stage 2's vertex_motion (SuGaR: free)
-    refine_background_mode: Optional[Literal["auto", "fixed", "random"]] = None  # stage 2's background_mode (None = stage 1's)
+    refine_background_mode: Optional[Literal["auto", "fixed", "random"]] = None  # stage 2's background_mode (None = stage 1's; stage 1's "sky" becomes "fixed")
     refine_mask_rgb_loss: Optional[bool] = None  # stage 2's mask_rgb_loss (None = stage 1's)
     refine_surfel_lowpass: Optional[Literal["2dgs", "coverage", "none"]] = None  # strict 2D stage 2's surfel filter (None = stage 1's)
 
@@ -98,5 +98,8 @@ def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
     model1 = stage1.pipeline.model
     for name in ("background_color", "background_mode", "mask_rgb_loss", "mask_boundary_px", "surfel_lowpass", "seed"):  # stage 2 sees the images (and strict 2D the surfels) as stage 1
         override = getattr(stage1, f"refine_{name}", None)
-        setattr(cfg.pipeline.model, name, getattr(model1, name) if override is None else override)
+        value = getattr(model1, name) if override is None else override
+        if name == "background_mode" and value == "sky":
+            value = "fixed"  # stage 2 has no learned sky: its fixed colour, as on any unmasked scene
+        setattr(cfg.pipeline.model, name, value)
     return cfg

@@ -77,6 +77,10 @@ def test_ablation_methods_differ_only_by_their_switches():
     stage2 = refine_config_for(cfg).pipeline.model
     assert (stage2.background_mode, stage2.mask_rgb_loss, stage2.surfel_lowpass) == ("random", True, "2dgs")
     assert stage2.vertex_motion == "normal" and cfg.pipeline.model.background_mode == "fixed"
+    # stage 2 has no learned sky: stage 1's sky is its fixed colour there
+    cfg.refine_background_mode, cfg.pipeline.model.background_mode = None, "sky"
+    assert refine_config_for(cfg).pipeline.model.background_mode == "fixed"
+    assert refine_config_for(copy.deepcopy(eps["sugar2d-unmasked"])).pipeline.model.background_mode == "fixed"
 
 
 def test_ns_train_sugar2d_parses_the_stage2_flags_the_readme_names():

@@ -1,0 +1,16 @@
+# Not in the paper: stage 1 for photos without masks (an object on the ground, sky behind it), the
+# combination that measured best on the two path-traced scenes at 1000 iterations
+# (benchmarks/RESULTS.md, surface bias: the learned sky under the photometric init): the unbiased
+# rendering (sugar2d-unbiased), the prior-depth samples placed by the photos (plane sweep), and a
+# learned sky with the prior's sky alpha term, so that no surfel has to draw the sky and a floater
+# in front of it costs loss. Against sugar2d-unbiased: F@0.5% +0.01 / +0.03, the ground 38-50%
+# flatter, the offset 0.05-0.09 px smaller; slower (the layers, and a 1-2 minute plane sweep).
+name: sugar2d-unmasked
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha (slower)."
+base: sugar2d
+overrides:
+  pipeline.model.surfel_lowpass: none
+  pipeline.model.layer_tolerance_px: 3.0
+  pipeline.model.init_depth_correction: photometric
+  pipeline.model.background_mode: sky
+  pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
