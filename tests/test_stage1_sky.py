@@ -101,7 +101,7 @@ def test_sky_alpha_loss_pushes_alpha_to_the_labels():
 def test_model_sky_alpha_term_clears_the_prior_s_sky():
     cams = _cameras()
     batch = {"image": torch.zeros(H, W, 3, dtype=torch.uint8), "prior_depth": _sky_above(H, W, H // 2)}
-    model = _model(background_mode="sky", lambda_sky_alpha=1.0, sky_alpha_margin_px=1)
+    model = _model(metadata={"prior_views": lambda: []}, background_mode="sky", lambda_sky_alpha=1.0, sky_alpha_margin_px=1)
     model.train()
     with torch.no_grad():
         model.gauss_params["opacities"].fill_(1.0)
@@ -120,5 +120,7 @@ def test_model_sky_alpha_term_clears_the_prior_s_sky():
     assert top0 > 0.99 and bottom0 > 0.99
     assert top < 0.3 and bottom > 0.7  # surfels that cover both halves stay where the prior has a depth
     assert "sky_alpha" not in _model(background_mode="sky").get_loss_dict(model.get_outputs(cams[0:1]), batch)
-    with pytest.raises(ValueError, match="lambda_sky_alpha"):
-        _model(lambda_sky_alpha=0.05)
+    with pytest.raises(ValueError, match="lambda_sky_alpha: the sky alpha term needs background_mode 'sky'"):
+        _model(metadata={"prior_views": lambda: []}, lambda_sky_alpha=0.05)
+    with pytest.raises(ValueError, match="lambda_sky_alpha need prior maps"):
+        _model(background_mode="sky", lambda_sky_alpha=0.05)  # the datamanager serves no priors

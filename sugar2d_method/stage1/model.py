@@ -167,9 +167,9 @@ class Sugar2DModel(Model):
     def _initial_points(self) -> InitPoints:
         metadata = self.kwargs.get("metadata", {}) or {}
         uses_views = self.config.init_depth_samples or self.config.init_normals
-        needs_priors = uses_views or self.config.lambda_normal_prior > 0
+        needs_priors = uses_views or self.config.lambda_normal_prior > 0 or self.config.lambda_sky_alpha > 0
         if needs_priors and "prior_views" not in metadata:
-            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior need prior maps, "
+            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior / lambda_sky_alpha need prior maps, "
                              "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
         if self.config.normal_prior_confidence and metadata.get("has_prior_confidence") is False:
             raise ValueError("pipeline.model.normal_prior_confidence: the scene's priors have no normal confidence "

@@ -21,6 +21,8 @@ label there is not known to the pixel.
 
 from __future__ import annotations
 
+from typing import Tuple
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -56,7 +58,7 @@ class SkyBackground(nn.Module):
         return rgb.clamp_min(0).reshape(directions.shape)
 
 
-def sky_labels(prior_depth: Tensor, margin_px: int) -> tuple:
+def sky_labels(prior_depth: Tensor, margin_px: int) -> Tuple[Tensor, Tensor]:
     """(target [H,W], weight [H,W]) of `sky_alpha_loss` from a view's aligned prior depth [H,W,1]
     (0 = none): target 1 where the prior has a depth, 0 where not; weight 0 within `margin_px`
     of the boundary between the two, and everywhere in a view without any prior depth (its fit
