@@ -359,7 +359,7 @@ class Sugar2DModel(Model):
                 outputs["normal_world"], outputs["depth_normal_world"])
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
-        if self.sky is not None and self.config.lambda_sky_alpha > 0 and "prior_depth" in batch:
+        if self.sky is not None and self.config.lambda_sky_alpha > 0:  # setup checked the priors are served
             target, weight = sky_labels(batch["prior_depth"].to(self.device), self.config.sky_alpha_margin_px)
             losses["sky_alpha"] = self.config.lambda_sky_alpha * sky_alpha_loss(outputs["accumulation"], target, weight)
         return losses

@@ -77,6 +77,5 @@ def sky_labels(prior_depth: Tensor, margin_px: int) -> Tuple[Tensor, Tensor]:
 
 def sky_alpha_loss(alpha: Tensor, target: Tensor, weight: Tensor, eps: float = 1e-4) -> Tensor:
     """Weighted mean binary cross-entropy of the rendered alpha [H,W,1] against `target` [H,W]."""
-    a = alpha[..., 0].clamp(eps, 1 - eps)
-    bce = -(target * torch.log(a) + (1 - target) * torch.log(1 - a))
-    return (bce * weight).sum() / weight.sum().clamp_min(1.0)
+    bce = F.binary_cross_entropy(alpha[..., 0].clamp(eps, 1 - eps), target, weight=weight, reduction="sum")
+    return bce / weight.sum().clamp_min(1.0)
