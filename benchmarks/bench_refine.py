@@ -1,8 +1,10 @@
-"""Stage 2 on a finished stage-1 run of the synthetic bunny: refined mesh vs the stage-1 mesh (CPU).
+"""Stage 2 on a finished stage-1 run of a sugar2d-synth scene: refined mesh vs the stage-1 mesh (CPU).
 
 Runs `ns-train sugar2d-refine --pipeline.model.stage1-run RUN` (decimated to `--faces` triangles,
-`--iterations` steps at `--res-scale`), then compares against the GT mesh: the stage-1 mesh as
-written, the decimated mesh stage 2 starts from (its step-0 state), and the refined mesh.
+`--iterations` steps at `--res-scale`), then evaluates with `sugar2d-eval mesh --scene SCENE` (on a
+scene with a ground: the object crop, the ground's flatness; always the signed offset): the stage-1
+mesh as written, the decimated mesh stage 2 starts from (its step-0 state, written as
+OUT/stage2_start.ply), and the refined mesh.
 
   python benchmarks/bench_refine.py --stage1 outputs/bench_stage1/sugar2d-stage1/sugar2d/run \
       --scene outputs/bench_stage1/bunny --faces 20000 --iterations 600 --res-scale 0.5
@@ -16,17 +18,14 @@ import subprocess
 import time
 from pathlib import Path
 
-import numpy as np
 import open3d as o3d
 
-from sugar2d_method.eval.mesh_metrics import compare_meshes
 
-
-def figures(mesh: o3d.geometry.TriangleMesh, gt: o3d.geometry.TriangleMesh) -> dict:
-    m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
-                       np.asarray(mesh.triangles), samples=200000)
-    return {"triangles": len(mesh.triangles), "accuracy": m.accuracy, "completeness": m.completeness,
-            "chamfer": m.chamfer, "f1": m.fscore_1, "f0_5": m.fscore_0_5, "nc": m.normal_consistency}
+def figures(mesh: Path, scene: Path, out: Path) -> dict:
+    """`sugar2d-eval mesh` of `mesh` against the scene's GT (its JSON), plus the triangle count."""
+    subprocess.run(["sugar2d-eval", "mesh", "--gt", str(scene / "gt_mesh.ply"), "--pred", str(mesh), "--scene", str(scene),
+                    "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
+    return {"triangles": len(o3d.io.read_triangle_mesh(str(mesh)).triangles), **json.loads(out.read_text())}
 
 
 def main() -> None:
@@ -50,17 +49,19 @@ def main() -> None:
     with open(args.out / "refine.log", "w") as log:
         subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT)
     seconds = time.time() - t0
-    gt = o3d.io.read_triangle_mesh(str(args.scene / "gt_mesh.ply"))
     stage1 = o3d.io.read_triangle_mesh(str(args.stage1 / "stage1_mesh.ply"))
     start = o3d.geometry.TriangleMesh(stage1)  # what stage 2 starts from (refine/model.py: load_stage1_mesh)
     if 0 < args.faces < len(stage1.triangles):
         start = start.simplify_quadric_decimation(target_number_of_triangles=args.faces)
     start.remove_degenerate_triangles()
     start.remove_unreferenced_vertices()
-    refined = o3d.io.read_triangle_mesh(str(args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"))
+    o3d.io.write_triangle_mesh(str(args.out / "stage2_start.ply"), start)
+    refined = args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"
     result = {"refine_seconds": round(seconds, 1), "faces": args.faces, "iterations": args.iterations,
-              "res_scale": args.res_scale, "stage1": figures(stage1, gt), "stage2_start": figures(start, gt),
-              "refined": figures(refined, gt)}
+              "res_scale": args.res_scale, "extra_args": args.extra_args,
+              "stage1": figures(args.stage1 / "stage1_mesh.ply", args.scene, args.out / "eval_stage1.json"),
+              "stage2_start": figures(args.out / "stage2_start.ply", args.scene, args.out / "eval_start.json"),
+              "refined": figures(refined, args.scene, args.out / "eval_refined.json")}
     (args.out / "results.json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
