@@ -21,10 +21,11 @@ from pathlib import Path
 import open3d as o3d
 
 
-def figures(mesh: Path, scene: Path, out: Path) -> dict:
-    """`sugar2d-eval mesh` of `mesh` against the scene's GT (its JSON), plus the triangle count."""
+def figures(mesh: Path, scene: Path, out: Path, res_scale: float) -> dict:
+    """`sugar2d-eval mesh` of `mesh` against the scene's GT (its JSON; the offset in stage 2's training
+    pixels), plus the triangle count."""
     subprocess.run(["sugar2d-eval", "mesh", "--gt", str(scene / "gt_mesh.ply"), "--pred", str(mesh), "--scene", str(scene),
-                    "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
+                    "--res-scale", str(res_scale), "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
     return {"triangles": len(o3d.io.read_triangle_mesh(str(mesh)).triangles), **json.loads(out.read_text())}
 
 
@@ -59,9 +60,9 @@ def main() -> None:
     refined = args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"
     result = {"refine_seconds": round(seconds, 1), "faces": args.faces, "iterations": args.iterations,
               "res_scale": args.res_scale, "extra_args": args.extra_args,
-              "stage1": figures(args.stage1 / "stage1_mesh.ply", args.scene, args.out / "eval_stage1.json"),
-              "stage2_start": figures(args.out / "stage2_start.ply", args.scene, args.out / "eval_start.json"),
-              "refined": figures(refined, args.scene, args.out / "eval_refined.json")}
+              "stage1": figures(args.stage1 / "stage1_mesh.ply", args.scene, args.out / "eval_stage1.json", args.res_scale),
+              "stage2_start": figures(args.out / "stage2_start.ply", args.scene, args.out / "eval_start.json", args.res_scale),
+              "refined": figures(refined, args.scene, args.out / "eval_refined.json", args.res_scale)}
     (args.out / "results.json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
