@@ -21,12 +21,12 @@ from pathlib import Path
 import open3d as o3d
 
 
-def figures(mesh: Path, scene: Path, out: Path, res_scale: float) -> dict:
-    """`sugar2d-eval mesh` of `mesh` against the scene's GT (its JSON; the offset in stage 2's training
-    pixels), plus the triangle count."""
+def figures(mesh: Path, triangles: int, scene: Path, out: Path, res_scale: float) -> dict:
+    """`sugar2d-eval mesh` of `mesh` (`triangles` faces) against the scene's GT (its JSON; the offset
+    in stage 2's training pixels)."""
     subprocess.run(["sugar2d-eval", "mesh", "--gt", str(scene / "gt_mesh.ply"), "--pred", str(mesh), "--scene", str(scene),
                     "--res-scale", str(res_scale), "--json", str(out)], check=True, stdout=subprocess.DEVNULL)
-    return {"triangles": len(o3d.io.read_triangle_mesh(str(mesh)).triangles), **json.loads(out.read_text())}
+    return {"triangles": triangles, **json.loads(out.read_text())}
 
 
 def main() -> None:
@@ -60,9 +60,12 @@ def main() -> None:
     refined = args.out / args.scene.name / "sugar2d-refine" / "run" / "refined_mesh.ply"
     result = {"refine_seconds": round(seconds, 1), "faces": args.faces, "iterations": args.iterations,
               "res_scale": args.res_scale, "extra_args": args.extra_args,
-              "stage1": figures(args.stage1 / "stage1_mesh.ply", args.scene, args.out / "eval_stage1.json", args.res_scale),
-              "stage2_start": figures(args.out / "stage2_start.ply", args.scene, args.out / "eval_start.json", args.res_scale),
-              "refined": figures(refined, args.scene, args.out / "eval_refined.json", args.res_scale)}
+              "stage1": figures(args.stage1 / "stage1_mesh.ply", len(stage1.triangles), args.scene,
+                                args.out / "eval_stage1.json", args.res_scale),
+              "stage2_start": figures(args.out / "stage2_start.ply", len(start.triangles), args.scene,
+                                      args.out / "eval_start.json", args.res_scale),
+              "refined": figures(refined, len(o3d.io.read_triangle_mesh(str(refined)).triangles), args.scene,
+                                 args.out / "eval_refined.json", args.res_scale)}
     (args.out / "results.json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
