@@ -91,6 +91,7 @@ def refine_config_for(stage1: Sugar2DTrainerConfig) -> TrainerConfig:
     cfg.machine, cfg.vis, cfg.viewer = stage1.machine, stage1.vis, stage1.viewer
     cfg.max_num_iterations = stage1.refine_iterations
     cfg.pipeline.model.target_faces = stage1.refine_target_faces
+    cfg.pipeline.model.keep_seen = bool(stage1.pipeline.model.mesh.keep_seen)
     cfg.pipeline.model.strict_2d = stage1.refine_strict_2d
     cfg.pipeline.model.strict_2d_regularizers = stage1.refine_strict_2d_regularizers
     cfg.pipeline.model.layer_tolerance_px = stage1.refine_layer_tolerance_px

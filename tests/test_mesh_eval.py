@@ -13,7 +13,7 @@ import pytest
 
 from sugar2d_method.eval.mesh_metrics import compare_meshes
 from sugar2d_method.eval.oracle import oracle
-from sugar2d_method.mesh.cleanup import keep_largest_components
+from sugar2d_method.mesh.cleanup import SEEN_DENSITY, keep_largest_components, seen_pixels
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFFusion, TSDFSettings, fuse, resolve_settings
 from sugar2d_method.synth.scene import SynthConfig, write_scene
 from tests.helpers import grid_plane
@@ -83,6 +83,32 @@ def test_cleanup_removes_planted_islands():
     assert np.asarray(out.vertices)[:, 0].max() < 1.01
     two = keep_largest_components(big + big.translate((5, 0, 0), relative=True) + island, count=2)
     assert len(two.triangles) == 2 * len(big.triangles)
+
+
+def test_cleanup_keeps_the_components_the_views_see():
+    """With cameras, a piece cut off from the surface that a view sees stays; a shell hidden inside
+    the surface, a piece outside every view, one seen by a few pixels only and a sliver below
+    min_triangles go."""
+    ball = lambda r, c, res=12: o3d.geometry.TriangleMesh.create_sphere(radius=r, resolution=res).translate(c)  # noqa: E731
+    big, piece = ball(1.0, (0, 0, 0), 30), ball(0.2, (1.5, 0, 0))
+    hidden, outside, far = ball(0.3, (0, 0, 0)), ball(0.2, (10, 0, 0)), ball(0.5, (15, 10, 45))
+    sliver = o3d.geometry.TriangleMesh.create_tetrahedron(radius=0.05).translate((-1.5, 0, 0))
+    mesh = big + piece + hidden + outside + far + sliver
+    K = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    w2c = np.eye(4)
+    w2c[2, 3] = 5.0  # at z = -5 looking along +z
+    camera = (K, w2c, 96, 128)
+    labels, sizes, _ = mesh.cluster_connected_triangles()
+    hits = seen_pixels(mesh, np.asarray(labels), len(sizes), [camera])
+    per_triangle = hits / np.asarray(sizes)
+    assert hits[4] > 0 and per_triangle[4] < SEEN_DENSITY * per_triangle[0] < per_triangle[1]  # far: seen, sparsely
+    assert hits[2] == hits[3] == 0
+    largest = keep_largest_components(mesh)
+    assert len(largest.triangles) == len(big.triangles)
+    seen = keep_largest_components(mesh, seen_by=[camera])
+    assert len(seen.triangles) == len(big.triangles) + len(piece.triangles)
+    v = np.asarray(seen.vertices)
+    assert v[:, 0].max() == pytest.approx(1.7, abs=1e-6) and np.linalg.norm(v, axis=1).min() > 0.9
 
 
 @pytest.fixture(scope="module")

@@ -178,3 +178,22 @@ def test_object_selection_on_an_unmasked_scene_with_a_ground(tmp_path):
     gt = o3d.io.read_triangle_mesh(str(scene / "gt_mesh.ply"))
     m = compare_meshes(np.asarray(gt.vertices), np.asarray(gt.triangles), v, np.asarray(obj.triangles), samples=50000)
     assert m.precision_1 > 0.99 and m.fscore_1 > 0.85
+
+
+def test_keep_seen_hands_the_fused_views_cameras_to_the_cleanup(scene, monkeypatch):
+    import sugar2d_method.mesh.extract as extract
+
+    meta = load_transforms(scene)
+    cameras, model = scene_cameras(meta), GTModel(scene, meta)
+    given = []
+    real = extract.keep_largest_components
+    monkeypatch.setattr(extract, "keep_largest_components",
+                        lambda mesh, count, min_triangles, seen_by=None: given.append(seen_by) or real(mesh, count, min_triangles, seen_by))
+    for keep_seen in (None, True):
+        cfg = MeshExtractionConfig(keep_seen=keep_seen)
+        mesh = fuse_and_clean(rendered_views(model, cameras, cfg), tsdf_settings(cameras, cfg), cfg)
+        assert len(mesh.triangles) > 1000
+    assert given[0] is None and len(given[1]) == len(meta["frames"])
+    K, w2c, h, w = given[1][3]
+    assert (h, w) == (meta["h"], meta["w"]) and K[0, 0] == pytest.approx(meta["fl_x"])
+    np.testing.assert_allclose(np.linalg.inv(w2c), frame_camera(meta, meta["frames"][3])[1], atol=1e-5)

@@ -81,6 +81,9 @@ def test_ablation_methods_differ_only_by_their_switches():
     cfg.refine_background_mode, cfg.pipeline.model.background_mode = None, "sky"
     assert refine_config_for(cfg).pipeline.model.background_mode == "fixed"
     assert refine_config_for(copy.deepcopy(eps["sugar2d-unmasked"])).pipeline.model.background_mode == "fixed"
+    # the stage-1 mesh's clean-up travels with it (sugar2d-export of the refined mesh keeps the same components)
+    assert refine_config_for(copy.deepcopy(eps["sugar2d-unmasked"])).pipeline.model.keep_seen
+    assert not refine_config_for(copy.deepcopy(eps["sugar2d"])).pipeline.model.keep_seen
 
 
 def test_ns_train_sugar2d_parses_the_stage2_flags_the_readme_names():

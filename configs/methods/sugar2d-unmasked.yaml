@@ -5,8 +5,10 @@
 # learned sky with the prior's sky alpha term, so that no surfel has to draw the sky and a floater
 # in front of it costs loss. Against sugar2d-unbiased: F@0.5% +0.01 / +0.03, the ground 38-50%
 # flatter, the offset 0.05-0.09 px smaller; slower (the layers, and a 1-2 minute plane sweep).
+# The mesh keeps every component a training view sees, not only the largest (RESULTS, realistic
+# scenes: what the largest-component clean-up cuts off): object completeness at the oracle's.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -14,3 +16,4 @@ overrides:
   pipeline.model.init_depth_correction: photometric
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
+  pipeline.model.mesh.keep_seen: true

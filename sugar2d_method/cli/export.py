@@ -79,10 +79,14 @@ def export_mesh(cmd: MeshExport) -> Path:
         raise ValueError("--texture-source gaussians: only a stage-2 run has Gaussians bound to its triangles")
     outputs = pipeline.datamanager.train_dataparser_outputs
     transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
-    from sugar2d_method.mesh.extract import opencv_c2ws
+    from sugar2d_method.mesh.extract import opencv_c2ws, view_cameras
     from sugar2d_method.mesh.object_select import CaptureGeometry, resolve, select_object
 
-    geometry = CaptureGeometry.from_cameras(opencv_c2ws(pipeline.datamanager.train_dataset.cameras))
+    cameras = pipeline.datamanager.train_dataset.cameras
+    geometry = CaptureGeometry.from_cameras(opencv_c2ws(cameras))
+    if cmd.extraction.keep_seen is None:  # as the run's own stage-1 mesh
+        run = pipeline.model.config
+        cmd.extraction.keep_seen = bool(run.keep_seen if refined else getattr(run.mesh, "keep_seen", False))
     note = resolve(sel, geometry)[1]
     if note:
         print(f"sugar2d-export: {note}")
@@ -91,7 +95,7 @@ def export_mesh(cmd: MeshExport) -> Path:
 
         mesh = select_object(pipeline.model.refined_mesh("normalized"), cmd.extraction.select, geometry,
                              lambda v: to_original_frame(v, transform, scale), cmd.extraction.components,
-                             cmd.extraction.min_triangles)
+                             cmd.extraction.min_triangles, view_cameras(cameras) if cmd.extraction.keep_seen else None)
         how = "refined stage-2 mesh"
     else:
         mesh, settings = mesh_from_pipeline(pipeline, cmd.extraction,

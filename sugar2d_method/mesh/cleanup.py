@@ -1,14 +1,44 @@
-"""Mesh clean-up after marching cubes (2DGS `post_process_mesh`)."""
+"""Mesh clean-up after marching cubes (2DGS `post_process_mesh`), optionally keeping every
+component the training views see."""
 
 from __future__ import annotations
+
+from typing import Optional, Sequence
 
 import numpy as np
 import open3d as o3d
 
+ViewCamera = tuple[np.ndarray, np.ndarray, int, int]  # K [3,3], world-to-camera (OpenCV) [4,4], height, width
+SEEN_DENSITY = 0.1  # a smaller component stays when the views see it at least this densely (pixels per
+# triangle) relative to the largest component(s): pieces of the surface, not fringes seen edge-on
 
-def keep_largest_components(mesh: o3d.geometry.TriangleMesh, count: int = 1, min_triangles: int = 50) -> o3d.geometry.TriangleMesh:
+
+def seen_pixels(mesh: o3d.geometry.TriangleMesh, labels: np.ndarray, count: int,
+                cameras: Sequence[ViewCamera]) -> np.ndarray:
+    """Per component (`labels` per triangle, `count` components): how many pixels of `cameras` see
+    it first (ray-cast through the pixel centres)."""
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    hits = np.zeros(count, dtype=np.int64)
+    for K, w2c, h, w in cameras:
+        c2w = np.linalg.inv(w2c)
+        ys, xs = np.mgrid[0:h, 0:w] + 0.5
+        dirs = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1) @ c2w[:3, :3].T
+        rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).reshape(-1, 6)
+        ids = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["primitive_ids"].numpy()
+        ids = ids[ids != o3d.t.geometry.RaycastingScene.INVALID_ID]
+        hits += np.bincount(labels[ids], minlength=count)
+    return hits
+
+
+def keep_largest_components(mesh: o3d.geometry.TriangleMesh, count: int = 1, min_triangles: int = 50,
+                            seen_by: Optional[Sequence[ViewCamera]] = None) -> o3d.geometry.TriangleMesh:
     """Keep the `count` largest connected components (ties included) that have at least
-    `min_triangles` triangles; drop unreferenced vertices and degenerate triangles."""
+    `min_triangles` triangles; with `seen_by`, also every other component of at least
+    `min_triangles` that those views see first with at least `SEEN_DENSITY` × the largest ones'
+    pixels per triangle (pieces of the surface cut off from the largest one stay; shells hidden
+    inside the surface, which no view sees, and fragments seen only edge-on go). Drops unreferenced
+    vertices and degenerate triangles."""
     if count < 1:
         raise ValueError(f"cleanup count: expected >= 1, got {count}")
     mesh = o3d.geometry.TriangleMesh(mesh)
@@ -17,7 +47,12 @@ def keep_largest_components(mesh: o3d.geometry.TriangleMesh, count: int = 1, min
     if len(sizes) == 0:
         return mesh
     threshold = max(np.sort(sizes)[::-1][min(count, len(sizes)) - 1], min_triangles)
-    mesh.remove_triangles_by_mask(sizes[labels] < threshold)
+    keep = sizes >= threshold
+    if seen_by:
+        hits = seen_pixels(mesh, labels, len(sizes), seen_by)
+        reference = hits[keep].sum() / sizes[keep].sum()
+        keep |= (sizes >= min_triangles) & (hits > 0) & (hits >= SEEN_DENSITY * reference * sizes)
+    mesh.remove_triangles_by_mask(~keep[labels])
     mesh.remove_unreferenced_vertices()
     mesh.remove_degenerate_triangles()
     return mesh

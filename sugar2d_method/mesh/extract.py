@@ -22,7 +22,7 @@ from nerfstudio.cameras.cameras import Cameras
 
 from sugar2d_method.frames import FLIP_YZ, to_original_frame
 
-from .cleanup import keep_largest_components
+from .cleanup import ViewCamera, keep_largest_components
 from .object_select import CaptureGeometry, ObjectSelectConfig, select_object
 from .tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
 
@@ -40,6 +40,7 @@ class MeshExtractionConfig:
     resolution: Literal["images", "training"] = "images"  # render at the image files' size, or at the
     # (possibly down-scaled, camera-res-scale-factor) training size; 2DGS renders its training resolution
     components: int = 1  # keep this many largest connected components (2DGS DTU: num_cluster 1)
+    keep_seen: Optional[bool] = None  # also keep the smaller components (min_triangles+) a training view sees, not hidden shells (cleanup.py; not in 2DGS); None: off in a run, the run's own in sugar2d-export
     min_triangles: int = 50  # and never components smaller than this (2DGS post_process_mesh)
     select: ObjectSelectConfig = field(default_factory=ObjectSelectConfig)  # object-only crop / ground removal / face budget
 
@@ -50,6 +51,11 @@ def camera_matrices(cameras: Cameras, idx: int) -> tuple[np.ndarray, np.ndarray]
     c2w[:3] = cameras.camera_to_worlds[idx].detach().cpu().numpy()
     K = cameras[idx : idx + 1].get_intrinsics_matrices()[0].detach().cpu().numpy().astype(np.float64)
     return K, np.linalg.inv(c2w @ FLIP_YZ)
+
+
+def view_cameras(cameras: Cameras) -> list[ViewCamera]:
+    """(K, OpenCV world-to-camera, height, width) of each camera."""
+    return [(*camera_matrices(cameras, i), int(cameras.height[i]), int(cameras.width[i])) for i in range(len(cameras))]
 
 
 def rendered_views(model, cameras: Cameras, cfg: MeshExtractionConfig,
@@ -91,13 +97,23 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
                    to_data_frame: Callable[[np.ndarray], np.ndarray] = lambda v: v) -> o3d.geometry.TriangleMesh:
     """TSDF-fuse streamed views, keep the largest component(s), then the object selection of
     `cfg.select` (`geometry`: the cameras' focus and up, needed by its radius and ground removal;
-    `to_data_frame`: vertices to the data's frame, for its box)."""
-    mesh = keep_largest_components(fuse(views, settings), cfg.components, cfg.min_triangles)
+    `to_data_frame`: vertices to the data's frame, for its box). With `cfg.keep_seen` the views'
+    cameras decide which smaller components stay."""
+    cameras: list[ViewCamera] = []
+
+    def recorded(views: Iterator[View]) -> Iterator[View]:
+        for view in views:
+            cameras.append((view[2], view[3], *view[0].shape))
+            yield view
+
+    mesh = fuse(recorded(views), settings)
+    seen_by = cameras if cfg.keep_seen else None
+    mesh = keep_largest_components(mesh, cfg.components, cfg.min_triangles, seen_by)
     if len(mesh.triangles) == 0:
         raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
     if geometry is None and (cfg.select.radius > 0 or cfg.select.remove_ground or cfg.select.object_only == "on"):
         raise ValueError("mesh selection: radius / remove_ground need the cameras' geometry")
-    return select_object(mesh, cfg.select, geometry, to_data_frame, cfg.components, cfg.min_triangles)
+    return select_object(mesh, cfg.select, geometry, to_data_frame, cfg.components, cfg.min_triangles, seen_by)
 
 
 def pipeline_mask_getter(pipeline, cameras: Cameras) -> Callable[[int], Optional[np.ndarray]]:

@@ -18,19 +18,20 @@ largest-component clean-up, in this order:
   (within `GROUND_MAX_TILT_DEG`; up is orthogonal to the level cameras' x axes) and lies below the
   focus point, drop the
   triangles within `GROUND_BAND` × R above it and everything below it;
-then the largest connected component(s) again (`components`), and `target_faces` > 0 decimates
+then the largest connected component(s) again (`components`; with the cameras given, also the
+smaller components they see), and `target_faces` > 0 decimates
 (quadric error) to at most that many triangles.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable, Literal, Optional, Tuple
+from typing import Callable, Literal, Optional, Sequence, Tuple
 
 import numpy as np
 import open3d as o3d
 
-from .cleanup import keep_largest_components
+from .cleanup import ViewCamera, keep_largest_components
 from .tsdf import focus_point
 
 PLANE_TOLERANCE = 0.01  # RANSAC inlier distance, × R
@@ -126,9 +127,9 @@ def ground_plane(mesh: o3d.geometry.TriangleMesh, geometry: CaptureGeometry) -> 
 
 def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geometry: CaptureGeometry,
                   to_data_frame: Callable[[np.ndarray], np.ndarray], components: int = 1,
-                  min_triangles: int = 50) -> o3d.geometry.TriangleMesh:
+                  min_triangles: int = 50, seen_by: Optional[Sequence[ViewCamera]] = None) -> o3d.geometry.TriangleMesh:
     """`mesh` (in the cameras' frame) reduced as `cfg` says; `to_data_frame` maps its vertices to the
-    data's frame (for `box`)."""
+    data's frame (for `box`); `seen_by`: the cameras whose seen components also stay (cleanup.py)."""
     cfg, _ = resolve(cfg, geometry)
     if cfg.radius < 0 or cfg.target_faces < 0:
         raise ValueError(f"object selection: radius {cfg.radius} and target_faces {cfg.target_faces} must be >= 0")
@@ -149,7 +150,7 @@ def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geom
         if plane is not None:
             height = np.asarray(mesh.vertices) @ plane[:3] + plane[3]
             mesh = _keep_vertices(mesh, height > GROUND_BAND * geometry.radius)
-    mesh = keep_largest_components(mesh, components, min_triangles)
+    mesh = keep_largest_components(mesh, components, min_triangles, seen_by)
     if len(mesh.triangles) == 0:
         raise ValueError("object selection left no triangles (the crop radius/box holds none of the surface)")
     if 0 < cfg.target_faces < len(mesh.triangles):

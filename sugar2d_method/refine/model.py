@@ -55,6 +55,7 @@ class RefineModelConfig(ModelConfig):
     stage1_run: Optional[Path] = None  # the stage-1 run folder holding stage1_mesh.ply
     mesh: Optional[Path] = None  # or an explicit mesh in the data's original frame (overrides stage1_run)
     target_faces: int = 0  # quadric decimation to this many faces first (0 = keep the mesh as is)
+    keep_seen: bool = False  # the stage-1 mesh's clean-up kept the components the views see (set from the stage-1 run); sugar2d-export keeps them too
     vertex_motion: Literal["free", "normal"] = "free"  # SuGaR: vertices move freely; "normal": each along its initial normal only
     thickness: float = 1e-3  # paper: third scale 1e-3 (nerfstudio normalised units), learnable
     lambda_dssim: float = 0.2  # Lp = 0.8 L1 + 0.2 D-SSIM
