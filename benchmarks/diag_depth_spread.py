@@ -15,7 +15,8 @@ it; what survives in mesh - GT is error every view agrees on (the surfels' own s
 `--fuse` then fuses the same rendered views again with a multi-view consistency filter (a pixel is
 kept when its point, projected into the NEIGHBOURS nearest views, lands within TOL_PX
 footprints of their rendered depth in at least MIN_AGREE of them; `--filters TOL_PX:MIN_AGREE:NEIGHBOURS[:checked] ...`; `checked` keeps the pixels no neighbour sees within 10 TOL_PX) and scores both meshes as
-`sugar2d-eval mesh --scene` does.
+`sugar2d-eval mesh --scene` does; `--components N ...` and `--keep-seen` fuse the same views again
+with other clean-ups (`mesh/cleanup.py`).
 
   python benchmarks/diag_depth_spread.py --load-config RUN/config.yml --scene outputs/real/cow \
       --mesh RUN/stage1_mesh.ply [--fuse] [--json OUT.json]
@@ -108,6 +109,7 @@ def main() -> None:
     ap.add_argument("--filters", nargs="*", default=["1:3:8"],
                     help="consistency filters TOL_PX:MIN_AGREE:NEIGHBOURS[:checked], each fused and scored with --fuse")
     ap.add_argument("--components", type=int, nargs="+", help="keep this many largest components (default: the run's); each is fused and scored")
+    ap.add_argument("--keep-seen", action="store_true", help="also fuse and score each variant with the keep-seen clean-up")
     ap.add_argument("--save", type=Path, help="write each fused mesh here (data frame)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
@@ -170,8 +172,10 @@ def main() -> None:
         pixel = pixel_footprint(meta, object_centre(region, np.asarray(gt_mesh.vertices)))
         fused = {}
         variants = [("as trained", None)] + [(f"consistency {f}", f) for f in a.filters]
-        variants = [(f"{name}, {c} components" if a.components else name, spec, replace(cfg, components=c))
+        variants = [(f"{name}, {c} components" if a.components else name, spec, replace(cfg, components=c, keep_seen=False))
                     for name, spec in variants for c in (a.components or [cfg.components])]
+        if a.keep_seen:
+            variants += [(f"{name}, keep-seen", spec, replace(c, keep_seen=True)) for name, spec, c in variants]
         for name, spec, fuse_cfg in variants:
             depths = [v[0] for v in views]
             if spec is not None:
