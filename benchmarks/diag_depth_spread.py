@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region, object_centre, pixel_footprint  # noqa: E402
 from sugar2d_method.eval.oracle import load_transforms, true_camera  # noqa: E402
+from sugar2d_method.frames import pixel_rays  # noqa: E402
 
 
 def robust(x: np.ndarray) -> dict:
@@ -50,11 +51,7 @@ def robust(x: np.ndarray) -> dict:
 
 def raycast_depth(scene: o3d.t.geometry.RaycastingScene, K: np.ndarray, c2w: np.ndarray, h: int, w: int) -> np.ndarray:
     """z-depth of the mesh per pixel (inf where the ray misses)."""
-    ys, xs = np.mgrid[0:h, 0:w] + 0.5
-    d_cam = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1)
-    d = d_cam @ c2w[:3, :3].T  # camera z = 1, so the hit parameter t is the z-depth
-    o = np.broadcast_to(c2w[:3, 3], d.shape)
-    rays = o3d.core.Tensor(np.concatenate([o, d], -1).reshape(-1, 6).astype(np.float32))
+    rays = o3d.core.Tensor(pixel_rays(K, c2w, h, w).reshape(-1, 6))
     return scene.cast_rays(rays)["t_hit"].numpy().reshape(h, w).astype(np.float64)
 
 

@@ -22,3 +22,11 @@ def to_original_frame(points: np.ndarray, transform: np.ndarray, scale: float) -
 def rotation_to_original_frame(transform: np.ndarray) -> np.ndarray:
     """The rotation [3,3] that takes directions (normals) from the normalised to the original frame."""
     return np.asarray(transform)[:3, :3].T
+
+
+def pixel_rays(K: np.ndarray, c2w: np.ndarray, height: int, width: int) -> np.ndarray:
+    """Rays through the pixel centres of an OpenCV camera, [H,W,6] float32 (origin, direction) for
+    Open3D's ray casting; directions have camera z = 1, so a hit's t is its z-depth."""
+    xs, ys = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    dirs = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1) @ c2w[:3, :3].T
+    return np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).astype(np.float32)

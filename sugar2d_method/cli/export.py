@@ -86,7 +86,7 @@ def export_mesh(cmd: MeshExport) -> Path:
     geometry = CaptureGeometry.from_cameras(opencv_c2ws(cameras))
     if cmd.extraction.keep_seen is None:  # as the run's own stage-1 mesh
         run = pipeline.model.config
-        cmd.extraction.keep_seen = bool(run.keep_seen if refined else getattr(run.mesh, "keep_seen", False))
+        cmd.extraction.keep_seen = bool(run.keep_seen if refined else run.mesh.keep_seen)
     note = resolve(sel, geometry)[1]
     if note:
         print(f"sugar2d-export: {note}")

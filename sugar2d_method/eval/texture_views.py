@@ -18,6 +18,8 @@ import numpy as np
 import open3d as o3d
 from PIL import Image
 
+from sugar2d_method.frames import pixel_rays
+
 from .oracle import frame_camera, load_transforms
 
 
@@ -66,10 +68,7 @@ def render(mesh: ColouredMesh, K: np.ndarray, c2w: np.ndarray, width: int, heigh
     from sugar2d_method.synth.render import bilinear
 
     scene = scene or raycasting_scene(mesh)
-    xs, ys = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
-    dirs = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1) @ c2w[:3, :3].T
-    rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).astype(np.float32)
-    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    hit = scene.cast_rays(o3d.core.Tensor(pixel_rays(K, c2w, height, width)))
     covered = np.isfinite(hit["t_hit"].numpy())
     face = mesh.faces[hit["primitive_ids"].numpy()[covered].astype(np.int64)]
     b = hit["primitive_uvs"].numpy()[covered].astype(np.float64)

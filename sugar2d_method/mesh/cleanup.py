@@ -8,6 +8,8 @@ from typing import Optional, Sequence
 import numpy as np
 import open3d as o3d
 
+from sugar2d_method.frames import pixel_rays
+
 ViewCamera = tuple[np.ndarray, np.ndarray, int, int]  # K [3,3], world-to-camera (OpenCV) [4,4], height, width
 SEEN_DENSITY = 0.1  # a smaller component stays when the views see it at least this densely (pixels per
 # triangle) relative to the largest component(s): pieces of the surface, not fringes seen edge-on
@@ -21,11 +23,8 @@ def seen_pixels(mesh: o3d.geometry.TriangleMesh, labels: np.ndarray, count: int,
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
     hits = np.zeros(count, dtype=np.int64)
     for K, w2c, h, w in cameras:
-        c2w = np.linalg.inv(w2c)
-        ys, xs = np.mgrid[0:h, 0:w] + 0.5
-        dirs = np.stack([(xs - K[0, 2]) / K[0, 0], (ys - K[1, 2]) / K[1, 1], np.ones_like(xs)], -1) @ c2w[:3, :3].T
-        rays = np.concatenate([np.broadcast_to(c2w[:3, 3], dirs.shape), dirs], -1).reshape(-1, 6)
-        ids = scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))["primitive_ids"].numpy()
+        rays = pixel_rays(K, np.linalg.inv(w2c), h, w).reshape(-1, 6)
+        ids = scene.cast_rays(o3d.core.Tensor(rays))["primitive_ids"].numpy()
         ids = ids[ids != o3d.t.geometry.RaycastingScene.INVALID_ID]
         hits += np.bincount(labels[ids], minlength=count)
     return hits
