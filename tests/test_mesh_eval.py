@@ -13,7 +13,7 @@ import pytest
 
 from sugar2d_method.eval.mesh_metrics import compare_meshes
 from sugar2d_method.eval.oracle import oracle
-from sugar2d_method.mesh.cleanup import SEEN_DENSITY, keep_largest_components, seen_pixels
+from sugar2d_method.mesh.cleanup import SEEN_DENSITY, SeenBy, keep_largest_components, seen_pixels
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFFusion, TSDFSettings, fuse, resolve_settings
 from sugar2d_method.synth.scene import SynthConfig, write_scene
 from tests.helpers import grid_plane
@@ -105,10 +105,38 @@ def test_cleanup_keeps_the_components_the_views_see():
     assert hits[2] == hits[3] == 0
     largest = keep_largest_components(mesh)
     assert len(largest.triangles) == len(big.triangles)
-    seen = keep_largest_components(mesh, seen_by=[camera])
+    seen_by = SeenBy([camera])
+    seen = keep_largest_components(mesh, seen_by=seen_by)
     assert len(seen.triangles) == len(big.triangles) + len(piece.triangles)
     v = np.asarray(seen.vertices)
     assert v[:, 0].max() == pytest.approx(1.7, abs=1e-6) and np.linalg.norm(v, axis=1).min() > 0.9
+    assert seen_by.floor == pytest.approx(SEEN_DENSITY * per_triangle[0])  # recorded for a later clean-up
+
+
+def test_a_later_cleanup_judges_pieces_by_the_first_ones_floor():
+    """After a crop, the largest component is a denser one than the first clean-up's: a piece seen
+    as densely as the first clean-up asked stays (a fresh clean-up of the cropped mesh drops it)."""
+    ball = lambda r, c, res=12: o3d.geometry.TriangleMesh.create_sphere(radius=r, resolution=res).translate(c)  # noqa: E731
+    near = ball(0.6, (0, 0, 0), 30)  # the object, seen densely
+    wall = o3d.geometry.TriangleMesh.create_box(6.0, 2.0, 0.01).translate((-3.0, 1.5, 15.0)).subdivide_midpoint(6)  # far, sparsely
+    pieces = [ball(0.1, (x, 0.7, 0), 20) for x in (-0.9, 0.9)]  # small pieces beside the object, finely triangulated
+    K = np.array([[100.0, 0, 64], [0, 100.0, 48], [0, 0, 1]])
+    w2c = np.eye(4)
+    w2c[2, 3] = 5.0
+    camera = (K, w2c, 96, 128)
+    mesh = wall + near + pieces[0] + pieces[1]
+    labels, sizes, _ = mesh.cluster_connected_triangles()
+    per_triangle = seen_pixels(mesh, np.asarray(labels), len(sizes), [camera]) / np.asarray(sizes)
+    assert per_triangle[0] * SEEN_DENSITY < per_triangle[2] < per_triangle[1] * SEEN_DENSITY  # between the two floors
+    seen_by = SeenBy([camera])
+    first = keep_largest_components(mesh, seen_by=seen_by)
+    assert len(first.triangles) == len(mesh.triangles)
+    cropped = o3d.geometry.TriangleMesh(first)  # the object crop: the wall goes
+    cropped.remove_triangles_by_mask(np.asarray(cropped.vertices)[np.asarray(cropped.triangles)][:, :, 2].max(1) > 10)
+    kept = keep_largest_components(cropped, seen_by=seen_by)
+    fresh = keep_largest_components(cropped, seen_by=SeenBy([camera]))
+    assert len(kept.triangles) == len(near.triangles) + 2 * len(pieces[0].triangles)
+    assert len(fresh.triangles) == len(near.triangles)
 
 
 @pytest.fixture(scope="module")

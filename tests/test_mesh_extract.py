@@ -193,7 +193,7 @@ def test_keep_seen_hands_the_fused_views_cameras_to_the_cleanup(scene, monkeypat
         cfg = MeshExtractionConfig(keep_seen=keep_seen)
         mesh = fuse_and_clean(rendered_views(model, cameras, cfg), tsdf_settings(cameras, cfg), cfg)
         assert len(mesh.triangles) > 1000
-    assert given[0] is None and len(given[1]) == len(meta["frames"])
-    K, w2c, h, w = given[1][3]
+    assert given[0] is None and len(given[1].cameras) == len(meta["frames"]) and given[1].floor > 0
+    K, w2c, h, w = given[1].cameras[3]
     assert (h, w) == (meta["h"], meta["w"]) and K[0, 0] == pytest.approx(meta["fl_x"])
     np.testing.assert_allclose(np.linalg.inv(w2c), frame_camera(meta, meta["frames"][3])[1], atol=1e-5)

@@ -6,6 +6,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from sugar2d_method.mesh import object_select
 from sugar2d_method.mesh.object_select import CaptureGeometry, ObjectSelectConfig, ground_plane, resolve, select_object
 from sugar2d_method.synth.cameras import hemisphere_cameras
 
@@ -107,3 +108,17 @@ def test_object_only_auto_leaves_other_captures_whole():
     assert resolve(ObjectSelectConfig(object_only="on"), forward)[0].remove_ground
     with pytest.raises(ValueError, match="object_only expected auto, on or off"):
         resolve(ObjectSelectConfig(object_only="maybe"), GEOMETRY)
+
+
+def test_an_object_only_mesh_gets_the_face_budget_unless_one_is_given(monkeypatch):
+    assert resolve(ObjectSelectConfig(object_only="auto"), GEOMETRY)[0].target_faces == object_select.OBJECT_FACES
+    assert resolve(ObjectSelectConfig(object_only="on", target_faces=0), GEOMETRY)[0].target_faces == 0  # keep all
+    assert resolve(ObjectSelectConfig(object_only="on", target_faces=1234), GEOMETRY)[0].target_faces == 1234
+    # the whole scene (off, or auto on another capture) keeps every face
+    assert resolve(ObjectSelectConfig(), GEOMETRY)[0].target_faces == 0
+    assert resolve(ObjectSelectConfig(object_only="auto"), CaptureGeometry.from_cameras(_forward_rig()))[0].target_faces == 0
+    monkeypatch.setattr(object_select, "OBJECT_FACES", 500)
+    whole = select_object(_scene(), ObjectSelectConfig(object_only="auto", target_faces=0), GEOMETRY, IDENTITY)
+    budget = select_object(_scene(), ObjectSelectConfig(object_only="auto"), GEOMETRY, IDENTITY)
+    assert len(whole.triangles) > 500 >= len(budget.triangles) > 0 and _sphere_only_loose(budget)
+    assert "at most 500 faces" in resolve(ObjectSelectConfig(object_only="auto"), GEOMETRY)[1]

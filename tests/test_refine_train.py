@@ -47,6 +47,10 @@ def test_two_stages_in_one_command_and_stage2_alone(tmp_path):
     run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir", tmp_path / "small",
             "--extraction.select.target-faces", "60"], tmp_path)
     assert len(trimesh.load(tmp_path / "small" / "mesh.ply", force="mesh", process=False).faces) <= 60  # the face budget
+    run_ok([BIN / "sugar2d-export", "mesh", "--load-config", stage2 / "config.yml", "--output-dir", tmp_path / "seen",
+            "--extraction.keep-seen", "True"], tmp_path)  # the fused mesh's clean-up on the refined one, then the selection
+    seen = trimesh.load(tmp_path / "seen" / "mesh.ply", force="mesh", process=False)
+    assert 0 < len(seen.faces) <= len(refined.triangles)
     alone = run_ok([BIN / "ns-train", "sugar2d-refine", "--data", scene, "--output-dir", tmp_path / "alone", "--vis",
                  "tensorboard", "--timestamp", "run", "--max-num-iterations", "5", "--steps-per-eval-image", "1000",
                  "--pipeline.model.stage1-run", run_dir, "--pipeline.model.strict-2d", "True"], tmp_path)

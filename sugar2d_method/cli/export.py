@@ -66,7 +66,7 @@ def export_mesh(cmd: MeshExport) -> Path:
         import dataclasses
 
         sel = cmd.extraction.select = dataclasses.replace(sel, object_only="off")  # its colours need every refined triangle
-    if cmd.texture_source == "gaussians" and (sel.radius > 0 or sel.box is not None or sel.remove_ground or sel.target_faces > 0
+    if cmd.texture_source == "gaussians" and (sel.radius > 0 or sel.box is not None or sel.remove_ground or (sel.target_faces or 0) > 0
                                               or sel.object_only == "on"):
         raise ValueError("--texture-source gaussians: the Gaussians belong to the refined mesh's triangles, so it is baked "
                          "as is (no --extraction.select.*; use --texture-source photos for a cropped or decimated mesh)")
@@ -80,6 +80,7 @@ def export_mesh(cmd: MeshExport) -> Path:
     outputs = pipeline.datamanager.train_dataparser_outputs
     transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
     from sugar2d_method.mesh.extract import opencv_c2ws, view_cameras
+    from sugar2d_method.mesh.cleanup import SeenBy, keep_largest_components
     from sugar2d_method.mesh.object_select import CaptureGeometry, resolve, select_object
 
     cameras = pipeline.datamanager.train_dataset.cameras
@@ -93,9 +94,12 @@ def export_mesh(cmd: MeshExport) -> Path:
     if refined:  # stage 2: its refined mesh, with only the object selection of --extraction.select
         from sugar2d_method.frames import to_original_frame
 
-        mesh = select_object(pipeline.model.refined_mesh("normalized"), cmd.extraction.select, geometry,
-                             lambda v: to_original_frame(v, transform, scale), cmd.extraction.components,
-                             cmd.extraction.min_triangles, view_cameras(cameras) if cmd.extraction.keep_seen else None)
+        mesh = pipeline.model.refined_mesh("normalized")
+        seen_by = SeenBy(view_cameras(cameras)) if cmd.extraction.keep_seen else None
+        if seen_by is not None:  # the clean-up of a fused mesh first, so the crop's pieces are judged by the whole mesh
+            mesh = keep_largest_components(mesh, cmd.extraction.components, cmd.extraction.min_triangles, seen_by)
+        mesh = select_object(mesh, cmd.extraction.select, geometry, lambda v: to_original_frame(v, transform, scale),
+                             cmd.extraction.components, cmd.extraction.min_triangles, seen_by)
         how = "refined stage-2 mesh"
     else:
         mesh, settings = mesh_from_pipeline(pipeline, cmd.extraction,

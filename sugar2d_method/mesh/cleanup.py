@@ -3,6 +3,7 @@ component the training views see."""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Optional, Sequence
 
 import numpy as np
@@ -13,6 +14,16 @@ from sugar2d_method.frames import pixel_rays
 ViewCamera = tuple[np.ndarray, np.ndarray, int, int]  # K [3,3], world-to-camera (OpenCV) [4,4], height, width
 SEEN_DENSITY = 0.1  # a smaller component stays when the views see it at least this densely (pixels per
 # triangle) relative to the largest component(s): pieces of the surface, not fringes seen edge-on
+
+
+@dataclass
+class SeenBy:
+    """The views whose seen components stay. `floor` (pixels per triangle a smaller component needs)
+    is set by the first clean-up that uses it, from that mesh's largest component(s): a later one
+    (after the object crop has cut the ground away) judges the pieces as the first did."""
+
+    cameras: Sequence[ViewCamera]
+    floor: Optional[float] = None
 
 
 def seen_pixels(mesh: o3d.geometry.TriangleMesh, labels: np.ndarray, count: int,
@@ -31,13 +42,13 @@ def seen_pixels(mesh: o3d.geometry.TriangleMesh, labels: np.ndarray, count: int,
 
 
 def keep_largest_components(mesh: o3d.geometry.TriangleMesh, count: int = 1, min_triangles: int = 50,
-                            seen_by: Optional[Sequence[ViewCamera]] = None) -> o3d.geometry.TriangleMesh:
+                            seen_by: Optional[SeenBy] = None) -> o3d.geometry.TriangleMesh:
     """Keep the `count` largest connected components (ties included) that have at least
     `min_triangles` triangles; with `seen_by`, also every other component of at least
-    `min_triangles` that those views see first with at least `SEEN_DENSITY` × the largest ones'
-    pixels per triangle (pieces of the surface cut off from the largest one stay; shells hidden
-    inside the surface, which no view sees, and fragments seen only edge-on go). Drops unreferenced
-    vertices and degenerate triangles."""
+    `min_triangles` that its views see first with at least `seen_by.floor` pixels per triangle
+    (unset: `SEEN_DENSITY` × the largest ones', then recorded): pieces of the surface cut off from
+    the largest one stay; shells hidden inside the surface, which no view sees, and fragments seen
+    only edge-on go. Drops unreferenced vertices and degenerate triangles."""
     if count < 1:
         raise ValueError(f"cleanup count: expected >= 1, got {count}")
     mesh = o3d.geometry.TriangleMesh(mesh)
@@ -47,10 +58,11 @@ def keep_largest_components(mesh: o3d.geometry.TriangleMesh, count: int = 1, min
         return mesh
     threshold = max(np.sort(sizes)[::-1][min(count, len(sizes)) - 1], min_triangles)
     keep = sizes >= threshold
-    if seen_by:
-        hits = seen_pixels(mesh, labels, len(sizes), seen_by)
-        reference = hits[keep].sum() / sizes[keep].sum()
-        keep |= (sizes >= min_triangles) & (hits > 0) & (hits >= SEEN_DENSITY * reference * sizes)
+    if seen_by is not None:
+        hits = seen_pixels(mesh, labels, len(sizes), seen_by.cameras)
+        if seen_by.floor is None:
+            seen_by.floor = SEEN_DENSITY * float(hits[keep].sum()) / float(sizes[keep].sum())
+        keep |= (sizes >= min_triangles) & (hits > 0) & (hits >= seen_by.floor * sizes)
     mesh.remove_triangles_by_mask(~keep[labels])
     mesh.remove_unreferenced_vertices()
     mesh.remove_degenerate_triangles()

@@ -22,7 +22,7 @@ from nerfstudio.cameras.cameras import Cameras
 
 from sugar2d_method.frames import FLIP_YZ, to_original_frame
 
-from .cleanup import ViewCamera, keep_largest_components
+from .cleanup import SeenBy, ViewCamera, keep_largest_components
 from .object_select import CaptureGeometry, ObjectSelectConfig, select_object
 from .tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
 
@@ -107,7 +107,7 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
             yield view
 
     mesh = fuse(recorded(views), settings)
-    seen_by = cameras if cfg.keep_seen else None
+    seen_by = SeenBy(cameras) if cfg.keep_seen else None  # one floor for both clean-ups
     mesh = keep_largest_components(mesh, cfg.components, cfg.min_triangles, seen_by)
     if len(mesh.triangles) == 0:
         raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")

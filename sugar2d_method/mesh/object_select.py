@@ -19,19 +19,19 @@ largest-component clean-up, in this order:
   focus point, drop the
   triangles within `GROUND_BAND` × R above it and everything below it;
 then the largest connected component(s) again (`components`; with the cameras given, also the
-smaller components they see), and `target_faces` > 0 decimates
-(quadric error) to at most that many triangles.
+smaller components they see), and `target_faces` > 0 decimates (quadric error) to at most that many
+triangles; left unset, an object-only mesh gets `OBJECT_FACES` and any other mesh keeps all.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable, Literal, Optional, Sequence, Tuple
+from typing import Callable, Literal, Optional, Tuple
 
 import numpy as np
 import open3d as o3d
 
-from .cleanup import ViewCamera, keep_largest_components
+from .cleanup import SeenBy, keep_largest_components
 from .tsdf import focus_point
 
 PLANE_TOLERANCE = 0.01  # RANSAC inlier distance, × R
@@ -41,6 +41,7 @@ GROUND_MAX_TILT_DEG = 25.0  # and its normal is within this angle of the cameras
 OBJECT_RADIUS = 1.0  # object_only's crop radius, × R: the object lies nearer the focus than the nearest camera
 FOCUS_CONE_DEG = 20.0  # an object capture's cameras have the focus within this angle of their axis
 CONVERGING_FRACTION = 0.8  # ... at least this fraction of them
+OBJECT_FACES = 300_000  # object_only's face budget when none is given: an asset-sized object (2DGS's voxel, depth_trunc / 1024, gives an object 250-350k triangles)
 
 
 @dataclass
@@ -51,7 +52,7 @@ class ObjectSelectConfig:
     radius: float = 0.0  # keep within radius × (smallest camera distance to the focus point) of the focus; 0 = off
     box: Optional[Tuple[float, float, float, float, float, float]] = None  # xmin ymin zmin xmax ymax zmax, data frame
     remove_ground: bool = False  # drop the dominant plane under the object (RANSAC) and what lies below it
-    target_faces: int = 0  # decimate to at most this many triangles (quadric); 0 = keep all
+    target_faces: Optional[int] = None  # decimate to at most this many triangles (quadric); 0 = keep all; None = OBJECT_FACES for an object-only mesh, else all
 
 
 @dataclass(frozen=True)
@@ -81,19 +82,22 @@ class CaptureGeometry:
 
 
 def resolve(cfg: ObjectSelectConfig, geometry: Optional[CaptureGeometry]) -> Tuple[ObjectSelectConfig, str]:
-    """`cfg` with `object_only` turned into its radius and ground removal, and a note saying what it
-    did (empty when nothing is added)."""
+    """`cfg` with `object_only` turned into its radius, ground removal and face budget (an unset
+    `target_faces` into a number), and a note saying what it did (empty when nothing is added)."""
     if cfg.object_only not in ("auto", "on", "off"):
         raise ValueError(f"object selection: object_only expected auto, on or off, got {cfg.object_only!r}")
+    whole = replace(cfg, object_only="off", target_faces=cfg.target_faces or 0)
     if cfg.object_only == "off" or geometry is None:
-        return cfg, ""
+        return whole, ""
     if cfg.object_only == "auto" and not geometry.object_capture:
-        return replace(cfg, object_only="off"), (f"object_only auto: not an object capture ({100 * geometry.converging:.0f}% "
-                                                 f"of the cameras look at a common focus), the whole scene is kept")
+        return whole, (f"object_only auto: not an object capture ({100 * geometry.converging:.0f}% "
+                       f"of the cameras look at a common focus), the whole scene is kept")
     radius = cfg.radius if cfg.radius > 0 else OBJECT_RADIUS
+    faces = OBJECT_FACES if cfg.target_faces is None else cfg.target_faces
     why = "the cameras converge on a focus" if cfg.object_only == "auto" else "asked"
-    return (replace(cfg, object_only="off", radius=radius, remove_ground=True),
-            f"object only ({why}): within {radius:g} × {geometry.radius:.3g} of the focus, ground removed "
+    budget = f", at most {faces} faces (--extraction.select.target-faces N; 0 keeps all)" if faces else ""
+    return (replace(cfg, object_only="off", radius=radius, remove_ground=True, target_faces=faces),
+            f"object only ({why}): within {radius:g} × {geometry.radius:.3g} of the focus, ground removed{budget} "
             "(--extraction.select.object-only off keeps the whole scene)")
 
 
@@ -127,9 +131,9 @@ def ground_plane(mesh: o3d.geometry.TriangleMesh, geometry: CaptureGeometry) -> 
 
 def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geometry: CaptureGeometry,
                   to_data_frame: Callable[[np.ndarray], np.ndarray], components: int = 1,
-                  min_triangles: int = 50, seen_by: Optional[Sequence[ViewCamera]] = None) -> o3d.geometry.TriangleMesh:
+                  min_triangles: int = 50, seen_by: Optional[SeenBy] = None) -> o3d.geometry.TriangleMesh:
     """`mesh` (in the cameras' frame) reduced as `cfg` says; `to_data_frame` maps its vertices to the
-    data's frame (for `box`); `seen_by`: the cameras whose seen components also stay (cleanup.py)."""
+    data's frame (for `box`); `seen_by`: the views whose seen components also stay (cleanup.py)."""
     cfg, _ = resolve(cfg, geometry)
     if cfg.radius < 0 or cfg.target_faces < 0:
         raise ValueError(f"object selection: radius {cfg.radius} and target_faces {cfg.target_faces} must be >= 0")
