@@ -7,7 +7,8 @@ import open3d as o3d
 import pytest
 
 from sugar2d_method.mesh import object_select
-from sugar2d_method.mesh.object_select import CaptureGeometry, ObjectSelectConfig, ground_plane, resolve, select_object
+from sugar2d_method.mesh.object_select import (GROUND_BAND, PLANE_TOLERANCE, CaptureGeometry, ObjectSelectConfig, ground_plane,
+                                               resolve, select_object)
 from sugar2d_method.synth.cameras import hemisphere_cameras
 
 
@@ -45,6 +46,23 @@ def test_ground_and_far_background_go_the_object_stays():
     assert _sphere_only(out) and len(out.triangles) > 0.95 * len(o3d.geometry.TriangleMesh.create_sphere(1.0, 40).triangles)
     far = select_object(_scene(ground=False), ObjectSelectConfig(radius=1.0), GEOMETRY, IDENTITY, components=2)
     assert _sphere_only(far)  # the blob at distance 9 > 1 x R (= 3) is cropped, however many components are kept
+
+
+def test_the_ground_goes_around_the_object_not_under_it():
+    """The object's base stays down to the plane's tolerance, and what stands on the ground beside
+    it (a bump higher than the band) goes however many components are kept; a piece over the
+    object stays."""
+    bump = o3d.geometry.TriangleMesh.create_sphere(0.05, 10).translate((2.0, -0.97, 0.0))  # rises 0.08 above the ground
+    piece = o3d.geometry.TriangleMesh.create_sphere(0.1, 10).translate((0.0, 1.3, 0.0))
+    out = select_object(_scene(blob=False) + bump + piece, ObjectSelectConfig(remove_ground=True), GEOMETRY, IDENTITY,
+                        components=3)
+    v = np.asarray(out.vertices)
+    base = (v[:, 1] + 1.0)[np.abs(np.linalg.norm(v, axis=1) - 1.0) < 0.02].min()  # the sphere's lowest vertex left
+    assert PLANE_TOLERANCE * GEOMETRY.radius < base < GROUND_BAND * GEOMETRY.radius
+    assert v[:, 0].max() < 1.01  # the bump is gone
+    sphere = o3d.geometry.TriangleMesh.create_sphere(1.0, 40)
+    heights = np.asarray(sphere.vertices)[np.asarray(sphere.triangles)][:, :, 1] + 1.0
+    assert len(out.triangles) == (heights > PLANE_TOLERANCE * GEOMETRY.radius).all(1).sum() + len(piece.triangles)
 
 
 def test_a_wall_or_no_plane_is_not_taken_for_the_ground():

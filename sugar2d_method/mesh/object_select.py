@@ -16,8 +16,11 @@ largest-component clean-up, in this order:
 - `remove_ground`: find the dominant plane of the mesh (RANSAC on its vertices, within
   `PLANE_TOLERANCE` × R) and, if it holds at least `GROUND_MIN_FRACTION` of the vertices, faces up
   (within `GROUND_MAX_TILT_DEG`; up is orthogonal to the level cameras' x axes) and lies below the
-  focus point, drop the
-  triangles within `GROUND_BAND` × R above it and everything below it;
+  focus point, keep only what stands on it: the object is the largest connected piece more than
+  `GROUND_BAND` × R above the plane, its footprint the cells of that size on the plane under it
+  (grown by one cell), and what lies over the footprint more than `PLANE_TOLERANCE` × R above the
+  plane stays (the object down to its base, pieces of it cut off from it); the ground, its bumps and
+  the fringes around the object go;
 then the largest connected component(s) again (`components`; with the cameras given, also the
 smaller components they see), and `target_faces` > 0 decimates (quadric error) to at most that many
 triangles; left unset, an object-only mesh gets `OBJECT_FACES` and any other mesh keeps all.
@@ -129,6 +132,29 @@ def ground_plane(mesh: o3d.geometry.TriangleMesh, geometry: CaptureGeometry) -> 
     return plane
 
 
+def standing_on(mesh: o3d.geometry.TriangleMesh, plane: np.ndarray, radius: float) -> np.ndarray:
+    """Per vertex: whether it stays when the ground `plane` goes (see the module docstring)."""
+    vertices = np.asarray(mesh.vertices)
+    height = vertices @ plane[:3] + plane[3]
+    cell = GROUND_BAND * radius
+    high = _keep_vertices(mesh, height > cell)
+    if len(high.triangles) == 0:
+        return np.zeros(len(vertices), dtype=bool)
+    labels = np.asarray(high.cluster_connected_triangles()[0])
+    tris = np.asarray(high.triangles)[labels == np.bincount(labels).argmax()]
+    e1 = np.cross(plane[:3], [1.0, 0.0, 0.0] if abs(plane[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(plane[:3], e1)
+
+    def cells(points: np.ndarray) -> np.ndarray:  # one integer key per footprint cell
+        ij = np.floor(np.stack([points @ e1, points @ e2], axis=1) / cell).astype(np.int64)
+        return ij[:, 0] * (1 << 32) + ij[:, 1]
+
+    under = np.unique(cells(np.asarray(high.vertices)[np.unique(tris)]))
+    grown = np.unique((under[:, None] + np.array([di * (1 << 32) + dj for di in (-1, 0, 1) for dj in (-1, 0, 1)])).ravel())
+    return np.isin(cells(vertices), grown) & (height > PLANE_TOLERANCE * radius)
+
+
 def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geometry: CaptureGeometry,
                   to_data_frame: Callable[[np.ndarray], np.ndarray], components: int = 1,
                   min_triangles: int = 50, seen_by: Optional[SeenBy] = None) -> o3d.geometry.TriangleMesh:
@@ -152,8 +178,7 @@ def select_object(mesh: o3d.geometry.TriangleMesh, cfg: ObjectSelectConfig, geom
     if cfg.remove_ground:
         plane = ground_plane(mesh, geometry)
         if plane is not None:
-            height = np.asarray(mesh.vertices) @ plane[:3] + plane[3]
-            mesh = _keep_vertices(mesh, height > GROUND_BAND * geometry.radius)
+            mesh = _keep_vertices(mesh, standing_on(mesh, plane, geometry.radius))
     mesh = keep_largest_components(mesh, components, min_triangles, seen_by)
     if len(mesh.triangles) == 0:
         raise ValueError("object selection left no triangles (the crop radius/box holds none of the surface)")
