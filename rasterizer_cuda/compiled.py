@@ -54,6 +54,7 @@ class _RasterizeTiles(torch.autograd.Function):
             depth.detach().float(), kind, width, height, near, far, tile_size, poison, layer_tolerance)
         ctx.module, ctx.kind, ctx.size, ctx.layer_tolerance = module, kind, (width, height, near, far), layer_tolerance
         ctx.planes = screen_planes is not None
+        ctx.box = None if center.is_cuda else box  # the host build's backward skips pairs outside the box, as its forward
         ctx.save_for_backward(center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta)
         ctx.mark_non_differentiable(on_screen)
         return image, on_screen
@@ -65,7 +66,7 @@ class _RasterizeTiles(torch.autograd.Function):
         g_center, g_opacity, g_params, g_feats, g_planes = ctx.module.rasterize_backward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), ctx.kind, width, height, near,
             far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), ctx.layer_tolerance,
-            ctx.planes)
+            ctx.planes, *(() if ctx.box is None else (ctx.box,)))
         return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None,
                 None, g_planes if ctx.planes else None)
 

@@ -80,6 +80,15 @@ Pair<T> eval_pair(const T* center, const T* opacity, const T* params, int q, int
     return p;
 }
 
+// Whether pixel centre (x, y) lies in splat i's screen box (binning.bin_splats' box: the ellipse at
+// the opacity cutoff and the filter disk, padded), outside which `eval_pair` gives alpha 0. The
+// host's own saving: it skips those pairs unevaluated, where the kernels, like gsplat's, evaluate
+// every pair of a tile; alpha 0 changes no state of the compositing or its backward.
+template <typename T> inline bool in_box(const double* box, int32_t i, T x, T y) {
+    const double* b = box + 4 * int64_t(i);
+    return double(x) >= b[0] && double(x) <= b[1] && double(y) >= b[2] && double(y) <= b[3];
+}
+
 // Calls fn(tile, x, y) for every pixel of the image, tile by tile, tiles in parallel (the CPU's
 // stand-in for one thread block per tile).
 template <typename Fn> void for_each_pixel(int tiles_x, int tiles_y, int ts, int width, int height, const Fn& fn) {
@@ -145,7 +154,7 @@ template <typename T> struct GradBuffers {
 };
 
 template <Kind K, typename T>
-void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+void forward_tiles(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
                    int width, int height, T near, T far, T* image, T* aux, int32_t* last, int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
     const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
@@ -156,6 +165,7 @@ void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T*
         pixel_init(s, false);
         for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
             const int32_t i = sorted[pos];
+            if (!in_box(box, i, T(x) + T(0.5), T(y) + T(0.5))) continue;
             const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
             composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
         }
@@ -167,7 +177,7 @@ void forward_tiles(const Bins& bins, const T* center, const T* opacity, const T*
 
 template <Kind K, typename T>
 void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
-                    const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
+                    const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
                     int height, T near, T far, const T* image, const T* aux, const int32_t* last,
                     const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
                     T* g_feats, T* g_planes) {
@@ -179,6 +189,7 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
         pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf, median_pos[pix]);
         for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
             const int32_t i = sorted[pos];
+            if (!in_box(box, i, T(x) + T(0.5), T(y) + T(0.5))) continue;
             const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
             if (p.alpha <= T(0)) continue;
             T g_alpha, g_z, g_f[MAX_FEATURES];
@@ -193,11 +204,12 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
 // (returned as the front limit), pass 2 runs the sort-order state (median and distortion only: the
 // layers replace its features, A and D) and the layers.
 template <Kind K, typename T>
-T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const T* center, const T* opacity, const T* params,
+T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const double* box, const T* center, const T* opacity, const T* params,
                int q, const T* feats, int nf, T pix_x, T pix_y, T near, T far, T front_scale, PixelState<T, 0>& s,
                LayerState<T, MAX_FEATURES>& l) {
     T nearest = std::numeric_limits<T>::infinity();
     for (int32_t pos = begin; pos < end; ++pos) {
+        if (!in_box(box, sorted[pos], pix_x, pix_y)) continue;
         const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], pix_x, pix_y, near);
         nearest_step(nearest, p.alpha, p.z);
     }
@@ -206,6 +218,7 @@ T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const T* cente
     layer_init(l);
     for (int32_t pos = begin; pos < end; ++pos) {
         const int32_t i = sorted[pos];
+        if (!in_box(box, i, pix_x, pix_y)) continue;
         const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
         if (!s.done) composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
         layer_step(l, p.alpha, p.z, feats + int64_t(nf) * i, nf, limit, pos);
@@ -214,7 +227,7 @@ T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const T* cente
 }
 
 template <Kind K, typename T>
-void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, const T* params, int q, const T* feats,
+void forward_tiles_layered(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats,
                            int nf, int width, int height, T near, T far, T front_scale, T* image, T* aux,
                            int32_t* last, int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
@@ -224,7 +237,7 @@ void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, 
         const int64_t pix = int64_t(y) * width + x;
         PixelState<T, 0> s;
         LayerState<T, MAX_FEATURES> l;
-        layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, q, feats, nf,
+        layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], box, center, opacity, params, q, feats, nf,
                         T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
         pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
         layer_write(l, nf, image + pix * out_c);
@@ -238,7 +251,7 @@ void forward_tiles_layered(const Bins& bins, const T* center, const T* opacity, 
 // and D, `composite_step_vjp` (with zero feature/A/D gradients) for the median and distortion.
 template <Kind K, typename T>
 void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
-                            const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+                            const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
                             int width, int height, T near, T far, T front_scale, const T* grad_image, T* g_center,
                             T* g_opacity, T* g_params, T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
@@ -248,7 +261,7 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
         const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
         PixelState<T, 0> s;
         LayerState<T, MAX_FEATURES> l;
-        const T limit = layered_pass<K>(sorted, begin, end, center, opacity, params, q, feats, nf, pix_x, pix_y, near,
+        const T limit = layered_pass<K>(sorted, begin, end, box, center, opacity, params, q, feats, nf, pix_x, pix_y, near,
                                         far, front_scale, s, l);
         const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
         LayerGrad<T, MAX_FEATURES> lg;
@@ -257,6 +270,7 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
         sort_grad_init(g, s, grad[nf + 2], grad[nf + 3]);
         for (int32_t pos = end - 1; pos >= begin; --pos) {
             const int32_t i = sorted[pos];
+            if (!in_box(box, i, pix_x, pix_y)) continue;
             const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
             if (p.alpha <= T(0)) continue;
             const T* fi = feats + int64_t(nf) * i;
@@ -301,7 +315,8 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
     opacity = opacity.contiguous();
     params = params.contiguous();
     feats = feats.contiguous();
-    Bins bins = bin_splats(box.to(torch::kFloat64), visible, depth, int(width), int(height), int(tile_size));
+    box = box.to(torch::kFloat64).contiguous();
+    Bins bins = bin_splats(box, visible, depth, int(width), int(height), int(tile_size));
     const int nf = int(feats.size(1));
     auto image = torch::empty({height, width, nf + 4}, feats.options());
     auto aux = torch::empty({height, width, AUX_CHANNELS}, feats.options());
@@ -317,14 +332,14 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         using T = scalar_t;
         if (layer_tolerance > 0) {
             auto fn = kind == 0 ? forward_tiles_layered<Kind::Surfel, T> : forward_tiles_layered<Kind::Gaussian, T>;
-            fn(bins, center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
-               feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+            fn(bins, box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
                image.data_ptr<T>(), aux.data_ptr<T>(), last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
             return;
         }
         auto fn = kind == 0 ? forward_tiles<Kind::Surfel, T> : forward_tiles<Kind::Gaussian, T>;
-        fn(bins, center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
-           feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
+        fn(bins, box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
+           int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
            last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
     });
     auto meta = torch::tensor({int64_t(bins.tiles_x), int64_t(bins.tiles_y), int64_t(bins.tile_size)}, torch::kInt64);
@@ -336,7 +351,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
-                                              double layer_tolerance, bool planes) {
+                                              double layer_tolerance, bool planes, torch::Tensor box) {
     check_inputs(center, opacity, params, feats, int(kind));
     TORCH_CHECK(!planes || kind == 0, "rasterizer_cuda host: screen planes are for surfels");
     center = center.contiguous();
@@ -344,6 +359,9 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     params = params.contiguous();
     feats = feats.contiguous();
     grad_image = grad_image.contiguous();
+    box = box.to(torch::kFloat64).contiguous();
+    TORCH_CHECK(box.dim() == 2 && box.size(0) == center.size(0) && box.size(1) == 4,
+                "rasterizer_cuda host: box must be [N,4], as in the forward");
     auto g_center = torch::zeros_like(center);
     auto g_opacity = torch::zeros_like(opacity);
     auto g_params = torch::zeros_like(params);
@@ -356,15 +374,16 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
         if (layer_tolerance > 0) {
             auto fn = kind == 0 ? backward_tiles_layered<Kind::Surfel, T> : backward_tiles_layered<Kind::Gaussian, T>;
             fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
-               center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)),
-               feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+               center.size(0), box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
                grad_image.data_ptr<T>(), g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(),
                g_feats.data_ptr<T>(), planes ? g_planes.data_ptr<T>() : nullptr);
             return;
         }
         auto fn = kind == 0 ? backward_tiles<Kind::Surfel, T> : backward_tiles<Kind::Gaussian, T>;
         fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
-           center.size(0), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(), int(params.size(1)), feats.data_ptr<T>(),
+           center.size(0), box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
+           int(params.size(1)), feats.data_ptr<T>(),
            nf, int(width), int(height), T(near), T(far), image.data_ptr<T>(), aux.data_ptr<T>(),
            last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>(), grad_image.data_ptr<T>(),
            g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(), g_feats.data_ptr<T>(),
