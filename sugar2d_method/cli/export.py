@@ -79,9 +79,9 @@ def export_mesh(cmd: MeshExport) -> Path:
         raise ValueError("--texture-source gaussians: only a stage-2 run has Gaussians bound to its triangles")
     outputs = pipeline.datamanager.train_dataparser_outputs
     transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
-    from sugar2d_method.mesh.extract import opencv_c2ws, view_cameras
-    from sugar2d_method.mesh.cleanup import SeenBy, keep_largest_components
-    from sugar2d_method.mesh.object_select import CaptureGeometry, resolve, select_object
+    from sugar2d_method.mesh.extract import clean_and_select, opencv_c2ws, view_cameras
+    from sugar2d_method.mesh.cleanup import SeenBy
+    from sugar2d_method.mesh.object_select import CaptureGeometry, resolve
 
     cameras = pipeline.datamanager.train_dataset.cameras
     geometry = CaptureGeometry.from_cameras(opencv_c2ws(cameras))
@@ -96,10 +96,9 @@ def export_mesh(cmd: MeshExport) -> Path:
 
         mesh = pipeline.model.refined_mesh("normalized")
         seen_by = SeenBy(view_cameras(cameras)) if cmd.extraction.keep_seen else None
-        if seen_by is not None:  # the clean-up of a fused mesh first, so the crop's pieces are judged by the whole mesh
-            mesh = keep_largest_components(mesh, cmd.extraction.components, cmd.extraction.min_triangles, seen_by)
-        mesh = select_object(mesh, cmd.extraction.select, geometry, lambda v: to_original_frame(v, transform, scale),
-                             cmd.extraction.components, cmd.extraction.min_triangles, seen_by)
+        # keep-seen cleans the refined mesh as a fused one first (the crop's pieces judged by the whole mesh)
+        mesh = clean_and_select(mesh, cmd.extraction, seen_by, geometry, lambda v: to_original_frame(v, transform, scale),
+                                clean=seen_by is not None)
         how = "refined stage-2 mesh"
     else:
         mesh, settings = mesh_from_pipeline(pipeline, cmd.extraction,

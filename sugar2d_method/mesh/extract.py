@@ -107,10 +107,19 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
             yield view
 
     mesh = fuse(recorded(views), settings)
-    seen_by = SeenBy(cameras) if cfg.keep_seen else None  # one floor for both clean-ups
-    mesh = keep_largest_components(mesh, cfg.components, cfg.min_triangles, seen_by)
-    if len(mesh.triangles) == 0:
-        raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
+    return clean_and_select(mesh, cfg, SeenBy(cameras) if cfg.keep_seen else None, geometry, to_data_frame)
+
+
+def clean_and_select(mesh: o3d.geometry.TriangleMesh, cfg: MeshExtractionConfig, seen_by: Optional[SeenBy],
+                     geometry: Optional[CaptureGeometry] = None,
+                     to_data_frame: Callable[[np.ndarray], np.ndarray] = lambda v: v,
+                     clean: bool = True) -> o3d.geometry.TriangleMesh:
+    """Keep the largest component(s) (`clean`), then the object selection of `cfg.select`. One
+    `seen_by` serves both, so the crop's pieces are judged by the density the whole mesh asked for."""
+    if clean:
+        mesh = keep_largest_components(mesh, cfg.components, cfg.min_triangles, seen_by)
+        if len(mesh.triangles) == 0:
+            raise ValueError(f"mesh clean-up left no triangles (no component has {cfg.min_triangles}+ triangles)")
     if geometry is None and (cfg.select.radius > 0 or cfg.select.remove_ground or cfg.select.object_only == "on"):
         raise ValueError("mesh selection: radius / remove_ground need the cameras' geometry")
     return select_object(mesh, cfg.select, geometry, to_data_frame, cfg.components, cfg.min_triangles, seen_by)
