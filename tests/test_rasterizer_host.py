@@ -260,3 +260,26 @@ def test_host_camera_gradient_and_covariances_use_the_reference_preprocessing(pr
     out = rasterize_gaussians(g_means, None, None, g_opac, g_colors, viewmat, K, w, h, covars=covars, backend="host")
     assert out.rgb.abs().sum() > 0
     assert preprocess_calls == []  # neither is fused
+
+
+@pytest.mark.parametrize("layer_tolerance", [0.0, 0.02])
+def test_host_tile_size_changes_nothing(monkeypatch, layer_tolerance):
+    """The host loops over each splat's box within a tile, so a tile twice as wide (the kernels' 16)
+    only adds pairs it skips: the same image bit for bit, the same gradients to rounding."""
+    from rasterizer_cuda import compiled
+
+    scene = random_scene(500, 8, dtype=torch.float64)
+    view = _cameras(torch.float64)[2]
+    renders = []
+    for tile in (compiled.HOST_TILE, 2 * compiled.HOST_TILE):
+        monkeypatch.setattr(compiled, "HOST_TILE", tile)
+        leaves = _leaves(scene)
+        out = _render_surfels(leaves, view, "host", layer_tolerance=layer_tolerance)
+        _loss(out, SURFEL_OUTPUTS, {k: 1.0 + torch.arange(getattr(out, k).numel(), dtype=torch.float64).reshape(
+            getattr(out, k).shape) % 3 for k in SURFEL_OUTPUTS}).backward()
+        renders.append((out, [t.grad for t in leaves]))
+    (a, ga), (b, gb) = renders
+    for k in SURFEL_OUTPUTS:
+        assert torch.equal(getattr(a, k), getattr(b, k)), k
+    for x, y in zip(ga, gb):
+        assert torch.allclose(x, y, rtol=1e-10, atol=1e-12)

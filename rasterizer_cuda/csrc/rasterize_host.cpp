@@ -80,28 +80,42 @@ Pair<T> eval_pair(const T* center, const T* opacity, const T* params, int q, int
     return p;
 }
 
-// Whether pixel centre (x, y) lies in splat i's screen box (binning.bin_splats' box: the ellipse at
-// the opacity cutoff and the filter disk, padded), outside which `eval_pair` gives alpha 0. The
-// host's own saving: it skips those pairs unevaluated, where the kernels, like gsplat's, evaluate
-// every pair of a tile; alpha 0 changes no state of the compositing or its backward.
-template <typename T> inline bool in_box(const double* box, int32_t i, T x, T y) {
-    const double* b = box + 4 * int64_t(i);
-    return double(x) >= b[0] && double(x) <= b[1] && double(y) >= b[2] && double(y) <= b[3];
-}
+// One tile of the image: its pixel origin, size (clipped to the image) and side `ts`; pixel k of the
+// tile is (x0 + k % ts, y0 + k / ts).
+struct Tile {
+    int64_t index;
+    int x0, y0, w, h, ts;
+};
 
-// Calls fn(tile, x, y) for every pixel of the image, tile by tile, tiles in parallel (the CPU's
-// stand-in for one thread block per tile).
-template <typename Fn> void for_each_pixel(int tiles_x, int tiles_y, int ts, int width, int height, const Fn& fn) {
+// Calls fn(tile) for every tile of the image, tiles in parallel (the CPU's stand-in for one thread
+// block per tile). Within a tile the host loops splat by splat, each over the tile's pixels its box
+// covers, where a kernel's thread loops over the splats of its one pixel: each pixel still sees its
+// splats in list order, and a splat's parameters are read once per tile, not once per pixel.
+template <typename Fn> void for_each_tile(int tiles_x, int tiles_y, int ts, int width, int height, const Fn& fn) {
     at::parallel_for(0, int64_t(tiles_x) * tiles_y, 1, [&](int64_t t0, int64_t t1) {
-        for (int64_t tile = t0; tile < t1; ++tile) {
-            const int tx = int(tile % tiles_x), ty = int(tile / tiles_x);
-            for (int ly = 0; ly < ts; ++ly)
-                for (int lx = 0; lx < ts; ++lx) {
-                    const int x = tx * ts + lx, y = ty * ts + ly;
-                    if (x < width && y < height) fn(tile, x, y);
-                }
+        for (int64_t t = t0; t < t1; ++t) {
+            const int x0 = int(t % tiles_x) * ts, y0 = int(t / tiles_x) * ts;
+            fn(Tile{t, x0, y0, std::min(ts, width - x0), std::min(ts, height - y0), ts});
         }
     });
+}
+
+// Calls fn(k, x, y) for the pixels of `tile` whose centres lie in splat i's screen box (binning's
+// box: the ellipse at the opacity cutoff and the filter disk, padded), outside which `eval_pair`
+// gives alpha 0, which changes no state of the compositing or of its backward. The host's own
+// saving: the kernels, like gsplat's, evaluate every pair of a tile.
+template <typename Fn> inline void for_box_pixels(const double* box, int32_t i, const Tile& tile, int width,
+                                                  int height, const Fn& fn) {
+    const double* b = box + 4 * int64_t(i);
+    int c0, c1, r0, r1;
+    pixel_range(b[0], b[1], width, c0, c1);
+    pixel_range(b[2], b[3], height, r0, r1);
+    c0 = std::max(c0, tile.x0);
+    c1 = std::min(c1, tile.x0 + tile.w - 1);
+    r0 = std::max(r0, tile.y0);
+    r1 = std::min(r1, tile.y0 + tile.h - 1);
+    for (int y = r0; y <= r1; ++y)
+        for (int x = c0; x <= c1; ++x) fn((y - tile.y0) * tile.ts + (x - tile.x0), x, y);
 }
 
 // Per-thread gradient rows [center 2, opacity, params q, feats nf, planes 9 if wanted] per splat:
@@ -154,137 +168,173 @@ template <typename T> struct GradBuffers {
 };
 
 template <Kind K, typename T>
-void forward_tiles(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
-                   int width, int height, T near, T far, T* image, T* aux, int32_t* last, int32_t* median_pos) {
+void forward_tiles(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params, int q,
+                   const T* feats, int nf, int width, int height, T near, T far, T* image, T* aux, int32_t* last,
+                   int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
     const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
     const int out_c = nf + 4;
-    for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
-        const int64_t pix = int64_t(y) * width + x;
-        PixelState<T, MAX_FEATURES> s;
-        pixel_init(s, false);
-        for (int32_t pos = ranges[2 * tile]; pos < ranges[2 * tile + 1] && !s.done; ++pos) {
+    for_each_tile(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](const Tile& tile) {
+        std::vector<PixelState<T, MAX_FEATURES>> state(size_t(tile.ts) * tile.ts);
+        for (auto& s : state) pixel_init(s, false);
+        int open = tile.w * tile.h;  // pixels still compositing
+        for (int32_t pos = ranges[2 * tile.index]; pos < ranges[2 * tile.index + 1] && open > 0; ++pos) {
             const int32_t i = sorted[pos];
-            if (!in_box(box, i, T(x) + T(0.5), T(y) + T(0.5))) continue;
-            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
-            composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
+            for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
+                PixelState<T, MAX_FEATURES>& s = state[k];
+                if (s.done) return;
+                const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+                composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
+                open -= s.done;
+            });
         }
-        pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
-        last[pix] = s.last;
-        median_pos[pix] = s.median_pos;
+        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
+            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
+                const PixelState<T, MAX_FEATURES>& s = state[(y - tile.y0) * tile.ts + (x - tile.x0)];
+                const int64_t pix = int64_t(y) * width + x;
+                pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+                last[pix] = s.last;
+                median_pos[pix] = s.median_pos;
+            }
     });
 }
 
 template <Kind K, typename T>
 void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
-                    const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf, int width,
-                    int height, T near, T far, const T* image, const T* aux, const int32_t* last,
+                    const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats,
+                    int nf, int width, int height, T near, T far, const T* image, const T* aux, const int32_t* last,
                     const int32_t* median_pos, const T* grad_image, T* g_center, T* g_opacity, T* g_params,
                     T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
     GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
-    for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
-        const int64_t pix = int64_t(y) * width + x;
-        PixelGrad<T, MAX_FEATURES> g;
-        pixel_grad_init(g, grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf, median_pos[pix]);
-        for (int32_t pos = last[pix]; pos >= ranges[2 * tile]; --pos) {
+    for_each_tile(tiles_x, tiles_y, ts, width, height, [&](const Tile& tile) {
+        std::vector<PixelGrad<T, MAX_FEATURES>> state(size_t(ts) * ts);
+        std::vector<int32_t> until(size_t(ts) * ts, -1);  // each pixel's last composited list position
+        int32_t top = -1;
+        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
+            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
+                const int k = (y - tile.y0) * ts + (x - tile.x0);
+                const int64_t pix = int64_t(y) * width + x;
+                pixel_grad_init(state[k], grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf,
+                                median_pos[pix]);
+                until[k] = last[pix];
+                top = std::max(top, last[pix]);
+            }
+        for (int32_t pos = top; pos >= ranges[2 * tile.index]; --pos) {
             const int32_t i = sorted[pos];
-            if (!in_box(box, i, T(x) + T(0.5), T(y) + T(0.5))) continue;
-            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
-            if (p.alpha <= T(0)) continue;
-            T g_alpha, g_z, g_f[MAX_FEATURES];
-            composite_step_vjp(g, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far, g_alpha, g_z, g_f);
-            grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
+            for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
+                if (pos > until[k]) return;
+                const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+                if (p.alpha <= T(0)) return;
+                T g_alpha, g_z, g_f[MAX_FEATURES];
+                composite_step_vjp(state[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far, g_alpha, g_z, g_f);
+                grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
+            });
         }
     });
     grads.sum_into(g_center, g_opacity, g_params, g_feats, g_planes);
 }
 
-// composite.composite_layered over one pixel's list [begin, end): pass 1 finds the nearest hit depth
-// (returned as the front limit), pass 2 runs the sort-order state (median and distortion only: the
-// layers replace its features, A and D) and the layers.
+// composite.composite_layered over one tile's list [begin, end): pass 1 finds each pixel's nearest
+// hit depth (its front limit, returned in `limit`), pass 2 runs the sort-order state (median and
+// distortion only: the layers replace its features, A and D) and the layers.
 template <Kind K, typename T>
-T layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const double* box, const T* center, const T* opacity, const T* params,
-               int q, const T* feats, int nf, T pix_x, T pix_y, T near, T far, T front_scale, PixelState<T, 0>& s,
-               LayerState<T, MAX_FEATURES>& l) {
-    T nearest = std::numeric_limits<T>::infinity();
-    for (int32_t pos = begin; pos < end; ++pos) {
-        if (!in_box(box, sorted[pos], pix_x, pix_y)) continue;
-        const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], pix_x, pix_y, near);
-        nearest_step(nearest, p.alpha, p.z);
+void layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const double* box, const Tile& tile, int width,
+                  int height, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
+                  T near, T far, T front_scale, std::vector<T>& limit, std::vector<PixelState<T, 0>>& state,
+                  std::vector<LayerState<T, MAX_FEATURES>>& layers) {
+    limit.assign(size_t(tile.ts) * tile.ts, std::numeric_limits<T>::infinity());
+    for (int32_t pos = begin; pos < end; ++pos)
+        for_box_pixels(box, sorted[pos], tile, width, height, [&](int k, int x, int y) {
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], T(x) + T(0.5), T(y) + T(0.5), near);
+            nearest_step(limit[k], p.alpha, p.z);
+        });
+    for (T& l : limit) l *= front_scale;
+    state.resize(limit.size());
+    layers.resize(limit.size());
+    for (size_t k = 0; k < limit.size(); ++k) {
+        pixel_init(state[k], false);
+        layer_init(layers[k]);
     }
-    const T limit = nearest * front_scale;
-    pixel_init(s, false);
-    layer_init(l);
     for (int32_t pos = begin; pos < end; ++pos) {
         const int32_t i = sorted[pos];
-        if (!in_box(box, i, pix_x, pix_y)) continue;
-        const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
-        if (!s.done) composite_step(s, p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
-        layer_step(l, p.alpha, p.z, feats + int64_t(nf) * i, nf, limit, pos);
+        for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+            if (!state[k].done) composite_step(state[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
+            layer_step(layers[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, limit[k], pos);
+        });
     }
-    return limit;
 }
 
 template <Kind K, typename T>
-void forward_tiles_layered(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats,
-                           int nf, int width, int height, T near, T far, T front_scale, T* image, T* aux,
-                           int32_t* last, int32_t* median_pos) {
+void forward_tiles_layered(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params,
+                           int q, const T* feats, int nf, int width, int height, T near, T far, T front_scale,
+                           T* image, T* aux, int32_t* last, int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
     const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
     const int out_c = nf + 4;
-    for_each_pixel(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](int64_t tile, int x, int y) {
-        const int64_t pix = int64_t(y) * width + x;
-        PixelState<T, 0> s;
-        LayerState<T, MAX_FEATURES> l;
-        layered_pass<K>(sorted, ranges[2 * tile], ranges[2 * tile + 1], box, center, opacity, params, q, feats, nf,
-                        T(x) + T(0.5), T(y) + T(0.5), near, far, front_scale, s, l);
-        pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
-        layer_write(l, nf, image + pix * out_c);
-        last[pix] = s.last;
-        median_pos[pix] = s.median_pos;
+    for_each_tile(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](const Tile& tile) {
+        std::vector<T> limit;
+        std::vector<PixelState<T, 0>> state;
+        std::vector<LayerState<T, MAX_FEATURES>> layers;
+        layered_pass<K>(sorted, ranges[2 * tile.index], ranges[2 * tile.index + 1], box, tile, width, height, center,
+                        opacity, params, q, feats, nf, near, far, front_scale, limit, state, layers);
+        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
+            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
+                const int k = (y - tile.y0) * tile.ts + (x - tile.x0);
+                const int64_t pix = int64_t(y) * width + x;
+                pixel_write(state[k], nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+                layer_write(layers[k], nf, image + pix * out_c);
+                last[pix] = state[k].last;
+                median_pos[pix] = state[k].median_pos;
+            }
     });
 }
 
-// The backward of forward_tiles_layered. Each pixel re-runs its two forward passes (the layer sums
+// The backward of forward_tiles_layered. Each tile re-runs its two forward passes (the layer sums
 // are not stored), then visits its whole list back to front: `layer_step_vjp` for the features, A
 // and D, `composite_step_vjp` (with zero feature/A/D gradients) for the median and distortion.
 template <Kind K, typename T>
 void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
-                            const double* box, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
-                            int width, int height, T near, T far, T front_scale, const T* grad_image, T* g_center,
-                            T* g_opacity, T* g_params, T* g_feats, T* g_planes) {
+                            const double* box, const T* center, const T* opacity, const T* params, int q,
+                            const T* feats, int nf, int width, int height, T near, T far, T front_scale,
+                            const T* grad_image, T* g_center, T* g_opacity, T* g_params, T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
     GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
-    for_each_pixel(tiles_x, tiles_y, ts, width, height, [&](int64_t tile, int x, int y) {
-        const int32_t begin = ranges[2 * tile], end = ranges[2 * tile + 1];
-        const T pix_x = T(x) + T(0.5), pix_y = T(y) + T(0.5);
-        PixelState<T, 0> s;
-        LayerState<T, MAX_FEATURES> l;
-        const T limit = layered_pass<K>(sorted, begin, end, box, center, opacity, params, q, feats, nf, pix_x, pix_y, near,
-                                        far, front_scale, s, l);
-        const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
-        LayerGrad<T, MAX_FEATURES> lg;
-        layer_grad_init(lg, l, grad, nf);
-        PixelGrad<T, 0> g;
-        sort_grad_init(g, s, grad[nf + 2], grad[nf + 3]);
+    for_each_tile(tiles_x, tiles_y, ts, width, height, [&](const Tile& tile) {
+        const int32_t begin = ranges[2 * tile.index], end = ranges[2 * tile.index + 1];
+        std::vector<T> limit;
+        std::vector<PixelState<T, 0>> state;
+        std::vector<LayerState<T, MAX_FEATURES>> layers;
+        layered_pass<K>(sorted, begin, end, box, tile, width, height, center, opacity, params, q, feats, nf, near,
+                        far, front_scale, limit, state, layers);
+        std::vector<LayerGrad<T, MAX_FEATURES>> layer_grads(limit.size());
+        std::vector<PixelGrad<T, 0>> sort_grads(limit.size());
+        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
+            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
+                const int k = (y - tile.y0) * ts + (x - tile.x0);
+                const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
+                layer_grad_init(layer_grads[k], layers[k], grad, nf);
+                sort_grad_init(sort_grads[k], state[k], grad[nf + 2], grad[nf + 3]);
+            }
         for (int32_t pos = end - 1; pos >= begin; --pos) {
             const int32_t i = sorted[pos];
-            if (!in_box(box, i, pix_x, pix_y)) continue;
-            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, pix_x, pix_y, near);
-            if (p.alpha <= T(0)) continue;
             const T* fi = feats + int64_t(nf) * i;
-            T g_alpha, g_z, g_f[MAX_FEATURES];
-            bool contributes = layer_step_vjp(lg, p.alpha, p.z, fi, nf, limit, pos, g_alpha, g_z, g_f);
-            if (pos <= s.last) {
-                T ga, gz;
-                composite_step_vjp(g, p.alpha, p.z, fi, nf, pos, near, far, ga, gz, static_cast<T*>(nullptr));
-                g_alpha += ga;
-                g_z += gz;
-                contributes = true;
-            }
-            if (!contributes) continue;
-            grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
+            for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
+                const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+                if (p.alpha <= T(0)) return;
+                T g_alpha, g_z, g_f[MAX_FEATURES];
+                bool contributes = layer_step_vjp(layer_grads[k], p.alpha, p.z, fi, nf, limit[k], pos, g_alpha, g_z, g_f);
+                if (pos <= state[k].last) {
+                    T ga, gz;
+                    composite_step_vjp(sort_grads[k], p.alpha, p.z, fi, nf, pos, near, far, ga, gz,
+                                       static_cast<T*>(nullptr));
+                    g_alpha += ga;
+                    g_z += gz;
+                    contributes = true;
+                }
+                if (contributes) grads.template add<K>(p, params, opacity[i], i, g_alpha, g_z, g_f);
+            });
         }
     });
     grads.sum_into(g_center, g_opacity, g_params, g_feats, g_planes);
