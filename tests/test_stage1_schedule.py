@@ -36,3 +36,37 @@ def test_densify_window_covers_the_views():
     assert scaled_schedule(30000, views=64).densify_interval == 100
     assert scaled_schedule(30000, views=500).densify_interval == 100
     assert scaled_schedule(1000, views=48).densify_until == scaled_schedule(1000).densify_until
+
+
+def _position_optimizers():
+    import torch
+    from nerfstudio.engine.optimizers import AdamOptimizerConfig, Optimizers
+    from nerfstudio.engine.schedulers import ExponentialDecaySchedulerConfig
+
+    param = torch.nn.Parameter(torch.zeros(3))
+    config = {"means": {"optimizer": AdamOptimizerConfig(lr=1.6e-4, eps=1e-15),
+                        "scheduler": ExponentialDecaySchedulerConfig(lr_final=1.6e-6, max_steps=30000)}}
+    return Optimizers(config, {"means": [param]})
+
+
+def _lr_at(optimizers, step: int) -> float:
+    scheduler = optimizers.schedulers["means"]
+    return optimizers.optimizers["means"].param_groups[0]["initial_lr"] * scheduler.lr_lambdas[0](step)
+
+
+@pytest.mark.parametrize("decay", ["stretched", "cut"])
+def test_position_lr_fitted_to_a_short_run(decay):
+    from sugar2d_method.stage1.model import rescale_position_lr
+
+    paper = _position_optimizers()
+    run = _position_optimizers()
+    rescale_position_lr(run, 1000, decay)
+    if decay == "stretched":  # the same start and end rates over 1000 steps
+        assert _lr_at(run, 0) == pytest.approx(1.6e-4) and _lr_at(run, 1000) == pytest.approx(1.6e-6)
+    else:  # the paper's own curve up to step 1000
+        for step in (0, 250, 999, 1000):
+            assert _lr_at(run, step) == pytest.approx(_lr_at(paper, step), rel=1e-9)
+        assert _lr_at(run, 1000) == pytest.approx(1.6e-4 * 100 ** (-1000 / 30000))
+    full = _position_optimizers()
+    rescale_position_lr(full, 30000, decay)  # a 30k run keeps the paper's schedule
+    assert _lr_at(full, 30000) == pytest.approx(1.6e-6)

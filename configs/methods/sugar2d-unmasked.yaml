@@ -7,8 +7,11 @@
 # flatter, the offset 0.05-0.09 px smaller; slower (the layers, and a 1-2 minute plane sweep).
 # The mesh keeps every component a training view sees, not only the largest (RESULTS, realistic
 # scenes: what the largest-component clean-up cuts off): object completeness at the oracle's.
+# A short run follows 2DGS's position learning-rate curve up to its end instead of stretching the
+# whole decay over it (RESULTS, realistic scenes: the position learning rate of a short run):
+# object Chamfer 5% (cow) and 14% (bunny) lower over two seeds each.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -17,3 +20,4 @@ overrides:
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
   pipeline.model.mesh.keep_seen: true
+  pipeline.model.position_lr_decay: cut

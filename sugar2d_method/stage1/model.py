@@ -67,6 +67,7 @@ class Sugar2DModelConfig(ModelConfig):
     dbscan_k: int = 4  # k-NN and DBSCAN min_samples (supplementary §2)
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
     dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
+    position_lr_decay: Literal["stretched", "cut"] = "stretched"  # a run shorter than 30k: 2DGS's position decay (1.6e-4 -> 1.6e-6) stretched over it, or the paper's curve cut at the run's end (not in the paper; identical at 30k)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     densify_window: Literal["auto", "views", "scaled"] = "auto"  # densification interval of a short run: "scaled" as every step (paper proportions), "views" at least one pass over the training views (stage1/schedule.py, not in the paper); auto = views without masks, scaled with them
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
@@ -223,7 +224,7 @@ class Sugar2DModel(Model):
         if cameras is not None:
             self.extent = scene_extent(cameras.camera_to_worlds[:, :3, 3])
         if attrs.optimizers is not None:
-            rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS)
+            rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS, self.config.position_lr_decay)
         callbacks = [
             TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], self.step_cb, args=[attrs.optimizers]),
             TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.density_step),
@@ -391,9 +392,11 @@ class Sugar2DModel(Model):
         return super().load_state_dict(state_dict, strict=strict, **kwargs)
 
 
-def rescale_position_lr(optimizers, total: int) -> None:
-    """Stretch exponential-decay schedulers built for the paper's 30k over the run's `total` steps,
-    keeping the scheduler's position (so a resumed run continues on the same curve)."""
+def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut"] = "stretched") -> None:
+    """Fit exponential-decay schedulers built for the paper's 30k to the run's `total` steps:
+    "stretched" over them (the same start and end rates), or "cut" (the paper's curve followed to
+    step `total`, so it ends at the rate the paper has there). The scheduler's position is kept (so a
+    resumed run continues on the same curve)."""
     for name, cfg in optimizers.config.items():
         sched_cfg = cfg.get("scheduler")
         if not isinstance(sched_cfg, ExponentialDecaySchedulerConfig) or sched_cfg.max_steps == total:
@@ -401,7 +404,11 @@ def rescale_position_lr(optimizers, total: int) -> None:
         if name not in optimizers.schedulers:
             continue
         old = optimizers.schedulers[name]
-        new_cfg = replace(sched_cfg, max_steps=total)
+        final = sched_cfg.lr_final
+        if decay == "cut" and final is not None:
+            lr_init = cfg["optimizer"].lr
+            final = lr_init * (final / lr_init) ** (total / sched_cfg.max_steps)
+        new_cfg = replace(sched_cfg, max_steps=total, lr_final=final)
         new = new_cfg.setup().get_scheduler(optimizer=optimizers.optimizers[name], lr_init=cfg["optimizer"].lr)
         new.last_epoch = old.last_epoch
         for group, lam, base in zip(new.optimizer.param_groups, new.lr_lambdas, new.base_lrs):
