@@ -9,7 +9,8 @@
 # scenes: what the largest-component clean-up cuts off): object completeness at the oracle's.
 # A short run follows 2DGS's position learning-rate curve up to its end instead of stretching the
 # whole decay over it (RESULTS, realistic scenes: the position learning rate of a short run):
-# object Chamfer 5% (cow) and 14% (bunny) lower over two seeds each.
+# object Chamfer 5% (cow) and 15% (bunny) lower over two seeds each; the cow's ground (removed by
+# the default object-only export) came out rougher, the bunny's flatter.
 name: sugar2d-unmasked
 description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve (slower)."
 base: sugar2d
