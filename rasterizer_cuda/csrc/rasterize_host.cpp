@@ -100,6 +100,12 @@ template <typename Fn> void for_each_tile(int tiles_x, int tiles_y, int ts, int 
     });
 }
 
+// Calls fn(k, pix) for every pixel of `tile`: k its index in the tile, pix in the image.
+template <typename Fn> inline void for_tile_pixels(const Tile& tile, int width, const Fn& fn) {
+    for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
+        for (int x = tile.x0; x < tile.x0 + tile.w; ++x) fn((y - tile.y0) * tile.ts + (x - tile.x0), int64_t(y) * width + x);
+}
+
 // Calls fn(k, x, y) for the pixels of `tile` whose centres lie in splat i's screen box (binning's
 // box: the ellipse at the opacity cutoff and the filter disk, padded), outside which `eval_pair`
 // gives alpha 0, which changes no state of the compositing or of its backward. The host's own
@@ -188,14 +194,11 @@ void forward_tiles(const Bins& bins, const double* box, const T* center, const T
                 open -= s.done;
             });
         }
-        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
-            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
-                const PixelState<T, MAX_FEATURES>& s = state[(y - tile.y0) * tile.ts + (x - tile.x0)];
-                const int64_t pix = int64_t(y) * width + x;
-                pixel_write(s, nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
-                last[pix] = s.last;
-                median_pos[pix] = s.median_pos;
-            }
+        for_tile_pixels(tile, width, [&](int k, int64_t pix) {
+            pixel_write(state[k], nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+            last[pix] = state[k].last;
+            median_pos[pix] = state[k].median_pos;
+        });
     });
 }
 
@@ -209,21 +212,16 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
     GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
     for_each_tile(tiles_x, tiles_y, ts, width, height, [&](const Tile& tile) {
         std::vector<PixelGrad<T, MAX_FEATURES>> state(size_t(ts) * ts);
-        std::vector<int32_t> until(size_t(ts) * ts, -1);  // each pixel's last composited list position
-        int32_t top = -1;
-        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
-            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
-                const int k = (y - tile.y0) * ts + (x - tile.x0);
-                const int64_t pix = int64_t(y) * width + x;
-                pixel_grad_init(state[k], grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf,
-                                median_pos[pix]);
-                until[k] = last[pix];
-                top = std::max(top, last[pix]);
-            }
+        int32_t top = -1;  // the tile's last composited list position
+        for_tile_pixels(tile, width, [&](int k, int64_t pix) {
+            pixel_grad_init(state[k], grad_image + pix * out_c, image + pix * out_c, aux + pix * AUX_CHANNELS, nf,
+                            median_pos[pix]);
+            top = std::max(top, last[pix]);
+        });
         for (int32_t pos = top; pos >= ranges[2 * tile.index]; --pos) {
             const int32_t i = sorted[pos];
             for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
-                if (pos > until[k]) return;
+                if (pos > last[int64_t(y) * width + x]) return;
                 const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
                 if (p.alpha <= T(0)) return;
                 T g_alpha, g_z, g_f[MAX_FEATURES];
@@ -279,15 +277,12 @@ void forward_tiles_layered(const Bins& bins, const double* box, const T* center,
         std::vector<LayerState<T, MAX_FEATURES>> layers;
         layered_pass<K>(sorted, ranges[2 * tile.index], ranges[2 * tile.index + 1], box, tile, width, height, center,
                         opacity, params, q, feats, nf, near, far, front_scale, limit, state, layers);
-        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
-            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
-                const int k = (y - tile.y0) * tile.ts + (x - tile.x0);
-                const int64_t pix = int64_t(y) * width + x;
-                pixel_write(state[k], nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
-                layer_write(layers[k], nf, image + pix * out_c);
-                last[pix] = state[k].last;
-                median_pos[pix] = state[k].median_pos;
-            }
+        for_tile_pixels(tile, width, [&](int k, int64_t pix) {
+            pixel_write(state[k], nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
+            layer_write(layers[k], nf, image + pix * out_c);
+            last[pix] = state[k].last;
+            median_pos[pix] = state[k].median_pos;
+        });
     });
 }
 
@@ -310,13 +305,11 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
                         far, front_scale, limit, state, layers);
         std::vector<LayerGrad<T, MAX_FEATURES>> layer_grads(limit.size());
         std::vector<PixelGrad<T, 0>> sort_grads(limit.size());
-        for (int y = tile.y0; y < tile.y0 + tile.h; ++y)
-            for (int x = tile.x0; x < tile.x0 + tile.w; ++x) {
-                const int k = (y - tile.y0) * ts + (x - tile.x0);
-                const T* grad = grad_image + (int64_t(y) * width + x) * out_c;
-                layer_grad_init(layer_grads[k], layers[k], grad, nf);
-                sort_grad_init(sort_grads[k], state[k], grad[nf + 2], grad[nf + 3]);
-            }
+        for_tile_pixels(tile, width, [&](int k, int64_t pix) {
+            const T* grad = grad_image + pix * out_c;
+            layer_grad_init(layer_grads[k], layers[k], grad, nf);
+            sort_grad_init(sort_grads[k], state[k], grad[nf + 2], grad[nf + 3]);
+        });
         for (int32_t pos = end - 1; pos >= begin; --pos) {
             const int32_t i = sorted[pos];
             const T* fi = feats + int64_t(nf) * i;

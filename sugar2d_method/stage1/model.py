@@ -407,7 +407,8 @@ def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut
         final = sched_cfg.lr_final
         if decay == "cut" and final is not None:
             lr_init = cfg["optimizer"].lr
-            final = lr_init * (final / lr_init) ** (total / sched_cfg.max_steps)
+            w = sched_cfg.warmup_steps  # the decay runs from the end of the warm-up
+            final = lr_init * (final / lr_init) ** ((total - w) / (sched_cfg.max_steps - w))
         new_cfg = replace(sched_cfg, max_steps=total, lr_final=final)
         new = new_cfg.setup().get_scheduler(optimizer=optimizers.optimizers[name], lr_init=cfg["optimizer"].lr)
         new.last_epoch = old.last_epoch
