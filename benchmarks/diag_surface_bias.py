@@ -126,10 +126,17 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
 
     pts = fibonacci(args.surfels)
     spacing = math.sqrt(4 * math.pi / args.surfels)
-    means = torch.tensor(pts, dtype=torch.float32).requires_grad_()
+    radius = np.ones(len(pts))
+    if args.inner_surfels > 0:  # like prior-depth samples behind the surface: radial normals, the colour seen there
+        lo, hi = args.inner_depth_px
+        extra = fibonacci(args.inner_surfels)
+        pts = np.concatenate([pts, extra])
+        radius = np.concatenate([radius, 1.0 - rng.uniform(lo, hi, len(extra)) * pixel])
+    n = len(pts)
+    means = torch.tensor(pts * radius[:, None], dtype=torch.float32).requires_grad_()
     quats = torch.tensor(quats_from_normals(pts), dtype=torch.float32).requires_grad_()
-    log_scales = torch.full((args.surfels, 2), math.log(0.6 * spacing), dtype=torch.float32).requires_grad_()
-    logit_op = torch.full((args.surfels,), math.log(0.9 / 0.1), dtype=torch.float32).requires_grad_()
+    log_scales = torch.full((n, 2), math.log(0.6 * spacing), dtype=torch.float32).requires_grad_()
+    logit_op = torch.full((n,), math.log(0.9 / 0.1), dtype=torch.float32).requires_grad_()
     colors = texture(torch.tensor(pts)).float().requires_grad_()
     groups = [{"params": [means], "lr": 1.6e-4}, {"params": [quats], "lr": 1e-3},
               {"params": [log_scales], "lr": 5e-3}, {"params": [logit_op], "lr": 0.05}]
@@ -138,7 +145,7 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         groups.append({"params": [colors], "lr": 2.5e-3})
     else:  # stage 1's view-dependent colour: DC from the texture, higher bands from zero (3DGS rates)
         colors = ((colors.detach() - 0.5) / SH_C0).requires_grad_()
-        sh_rest = torch.zeros(args.surfels, 15, 3, requires_grad=True)
+        sh_rest = torch.zeros(n, 15, 3, requires_grad=True)
         groups += [{"params": [colors], "lr": 2.5e-3}, {"params": [sh_rest], "lr": 2.5e-3 / 20}]
     opt = torch.optim.Adam(groups, eps=1e-15)
 
@@ -167,7 +174,16 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
             loss = loss + args.depth_normal * depth_normal_loss(out.normal, depth_normal)
         opt.zero_grad()
         loss.backward()
+        last_reset = (step // args.opacity_reset_every) * args.opacity_reset_every if args.opacity_reset_every else 0
+        if 0 < last_reset < args.opacity_reset_until and step - last_reset < args.reset_freeze_scales:
+            log_scales.grad = None  # the scales held while the opacities regrow after a reset
         opt.step()
+        if args.opacity_reset_every and (step + 1) % args.opacity_reset_every == 0 and step + 1 < args.opacity_reset_until:
+            with torch.no_grad():  # 2DGS's opacity reset: min(opacity, 0.01), Adam moments zeroed
+                logit_op.clamp_(max=math.log(0.01 / 0.99))
+                for v in opt.state[logit_op].values():
+                    if torch.is_tensor(v) and v.shape == logit_op.shape:
+                        v.zero_()
     seconds = time.time() - start
 
     with torch.no_grad():
@@ -198,8 +214,14 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         "lowpass": lowpass, "layer_px": args.layer_px, "width": w, "steps": args.steps, "supersample": args.supersample,
         "background": args.background, "dssim": args.dssim, "distortion": args.distortion,
         "depth_normal": args.depth_normal, "sh_degree": args.sh_degree, "pixel": pixel, "seconds": round(seconds, 1),
-        "surfel_offset_px": round(float(radial.median()), 3), "surfels": args.surfels, "surfels_kept": int(keep.sum()), "views": args.views,
+        "surfel_offset_px": round(float(radial.median()), 3), "surfels": args.surfels, "seed": args.seed, "inner_surfels": args.inner_surfels,
+        "inner_depth_px": list(args.inner_depth_px), "opacity_reset_every": args.opacity_reset_every,
+        "opacity_reset_until": args.opacity_reset_until,
+        "reset_freeze_scales": args.reset_freeze_scales, "surfels_kept": int(keep.sum()), "views": args.views,
         "silhouette_px": round(float(np.median(sil)), 3),
+        # the surfels started on the sphere alone, and what is left of those started inside
+        "front_surfel_offset_px": round(float(((means.detach().norm(dim=1) - 1.0)[:args.surfels][keep[:args.surfels]] / pixel).median()), 3),
+        "inner_kept": int(keep[args.surfels:].sum()), "inner_opacity_sum": round(float(op[args.surfels:].sum()), 1),
         # a flat surfel's colour drawn on its tangent plane appears shifted towards the limb as on a sphere
         # larger by sigma^2 / 2R (R = 1 here): the photometric fit's inward shift of a curved surface
         "surfel_sigma_px": round(float(sigma2.sqrt().median()) / pixel, 3),
@@ -274,6 +296,12 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--distortion", type=float, default=0.0, help="stage 1's distortion weight (paper: 1000)")
     ap.add_argument("--depth-normal", type=float, default=0.0, help="stage 1's depth-normal weight (paper: 0.05)")
     ap.add_argument("--sh-degree", type=int, default=None, help="view-dependent SH colour of this degree (stage 1: 3)")
+    ap.add_argument("--inner-surfels", type=int, default=0, help="extra surfels started inside the sphere")
+    ap.add_argument("--inner-depth-px", type=float, nargs=2, default=(1.0, 10.0), metavar=("LO", "HI"),
+                    help="their depth below the surface, uniform in [LO, HI] training px")
+    ap.add_argument("--opacity-reset-every", type=int, default=0, help="2DGS's opacity reset every N steps (0 = none)")
+    ap.add_argument("--opacity-reset-until", type=int, default=0, help="... before this step (2DGS: the end of densification)")
+    ap.add_argument("--reset-freeze-scales", type=int, default=0, help="hold the scales this many steps after each reset")
     ap.add_argument("--lowpass", nargs="+", default=["2dgs", "coverage"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--layer-px", type=float, default=0.0, help="layered compositing this many pixel footprints deep (0 = sort order)")

@@ -73,17 +73,14 @@ def _rows(out: Path) -> dict:
 def test_tiny_sweep_on_every_launcher(tmp_path):
     pytest.importorskip("ray")
     pytest.importorskip("submitit")
-    scenes = []
-    for name, seed in (("one", 0), ("two", 1)):
-        write_scene(tmp_path / name, SynthConfig(views=10, width=32, height=24, priors="degraded",
-                                                 sparse_points_per_view=40, seed=seed))
-        scenes.append(tmp_path / name)
+    scenes = [tmp_path / "one"]  # one scene (CI time): a trained unit and a failing one per launcher
+    write_scene(scenes[0], SynthConfig(views=10, width=32, height=24, priors="degraded", sparse_points_per_view=40, seed=0))
     local = _sweep(tmp_path / "local", scenes, "local")
     ray = _sweep(tmp_path / "ray", scenes, "ray")
     slurm = _sweep(tmp_path / "slurm", scenes, "slurm", ["--slurm-executor", "local"])
 
     reference = _rows(tmp_path / "local")
-    assert len(reference) == 2
+    assert len(reference) == 1
     for out, proc in ((tmp_path / "ray", ray), (tmp_path / "slurm", slurm)):
         rows = _rows(out)
         assert rows.keys() == reference.keys()
@@ -95,9 +92,9 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
                 assert rows[unit][key] == pytest.approx(figures[key], rel=5e-3), (out.name, unit, key)
         # the failing method is reported per scene, with its error, and did not stop the others
         report = (out / "report.md").read_text()
-        assert report.count("| no-such-method | failed:") == 2
-        assert "2 unit(s) failed" in proc.stdout
-        assert "running 0, queued 0, finished 2, failed 2" in proc.stderr
+        assert report.count("| no-such-method | failed:") == 1
+        assert "1 unit(s) failed" in proc.stdout
+        assert "running 0, queued 0, finished 1, failed 1" in proc.stderr
         assert not list(out.glob("runs/*/*.running"))
     assert "[bench] one / sugar2d-coarse: done in" in local.stderr
 
@@ -109,7 +106,7 @@ def test_tiny_sweep_on_every_launcher(tmp_path):
     grown = {p for p in (tmp_path / "ray" / "runs").glob("*/*.log") if p.stat().st_size != logs.get(p)}
     assert not grown
     retry = _sweep(tmp_path / "ray", scenes, "ray", ["--retry-failed"])
-    assert "2 unit(s) to run" in retry.stderr
+    assert "1 unit(s) to run" in retry.stderr
     grown = {p.name for p in (tmp_path / "ray" / "runs").glob("*/*.log") if p.stat().st_size != logs.get(p)}
     assert grown == {"no-such-method.log"}
 

@@ -18,6 +18,7 @@ from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCall
 from nerfstudio.engine.optimizers import Optimizers
 
 from sugar2d_method.configs import sugar2d
+from sugar2d_method.stage1.density import DensityConfig
 from sugar2d_method.stage1.model import Sugar2DModelConfig
 from tests.helpers import look_at_c2w_gl
 
@@ -100,6 +101,35 @@ def test_training_reduces_the_loss_and_changes_the_surfel_count():
         p = model.gauss_params[name]
         assert opt.param_groups[0]["params"][0] is p
         assert opt.state[p]["exp_avg"].shape == p.shape
+
+
+@pytest.mark.parametrize("reset", [True, False])
+def test_opacity_reset_can_be_switched_off(reset):
+    cameras, targets = _cameras(), _targets(_cameras())
+    model = _model(density=DensityConfig(opacity_reset=reset))
+    optimizers = _setup(model)
+    _train(model, optimizers, _callbacks(model, optimizers), 0, 31, cameras, targets)  # the reset is at step 30
+    top = float(torch.sigmoid(model.gauss_params["opacities"]).max())
+    assert (top <= 0.01 + 1e-6) if reset else (top > 0.05)
+
+
+def test_scales_are_held_after_each_opacity_reset():
+    cameras, targets = _cameras(), _targets(_cameras())
+    model = _model(density=DensityConfig(reset_scale_hold=5))
+    optimizers = _setup(model)
+    callbacks = _callbacks(model, optimizers)
+    assert [model.scales_held(t) for t in (30, 31, 35, 36, 61)] == [False, True, True, False, True]  # resets at 30, 60
+
+    def adam_steps(name: str) -> int:
+        return int(optimizers.optimizers[name].state[model.gauss_params[name]]["step"])
+
+    _train(model, optimizers, callbacks, 0, 31, cameras, targets)  # through the reset after step 30
+    held = adam_steps("scales"), adam_steps("means")
+    _train(model, optimizers, callbacks, 31, 36, cameras, targets)
+    assert adam_steps("scales") == held[0] and adam_steps("means") == held[1] + 5  # steps 31-35 left the scales
+    _train(model, optimizers, callbacks, 36, 37, cameras, targets)
+    assert adam_steps("scales") == held[0] + 1
+    assert not _model().scales_held(31)  # 2DGS: no hold
 
 
 def test_densification_window_is_one_pass_over_the_training_views():

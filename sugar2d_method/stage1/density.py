@@ -33,7 +33,9 @@ class DensityConfig:
     max_world_scale: float = 0.1  # prune surfels larger than this fraction of the extent
     split_children: int = 2  # N of densify_and_split
     split_scale_divisor: float = 1.6  # children scales = s / (0.8 N)
+    opacity_reset: bool = True  # 2DGS: min(opacity, reset_opacity) every opacity_reset_interval while densifying
     reset_opacity: float = 0.01  # opacity reset value (min(opacity, 0.01))
+    reset_scale_hold: int = 0  # not in 2DGS: steps after each reset with the scales held while the opacities regrow (0 = 2DGS)
     reset_prune_pause: int = 100  # steps after a reset without opacity pruning (2DGS: next densify is 100 later)
 
 
