@@ -125,6 +125,7 @@ def apply_overrides(config: Any, overrides: Dict[str, Any], where: str) -> None:
     """Set each dotted path of `overrides` on the dataclass tree `config` (checked; see the module docstring)."""
     for key, value in overrides.items():
         obj, parts = config, str(key).split(".")
+        chain = [config]  # the objects along the path, to rebuild frozen sub-configs
         for depth, part in enumerate(parts):
             names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
             if part not in names:
@@ -134,11 +135,21 @@ def apply_overrides(config: Any, overrides: Dict[str, Any], where: str) -> None:
                                  + (f" (nearest: {'.'.join(parts[:depth] + [near[0]])})" if near else ""))
             if depth < len(parts) - 1:
                 obj = getattr(obj, part)
+                chain.append(obj)
         tp = _field_type(obj, parts[-1])
         ok, converted = _matches(value, tp)
         if not ok:
             raise ValueError(f"{where}: key {key!r}: {value!r} does not fit the field's type {getattr(tp, '__name__', tp)}")
-        setattr(obj, parts[-1], converted)
+        _set_field(chain, parts, converted)
+
+
+def _set_field(chain: List[Any], parts: List[str], value: Any) -> None:
+    """chain[-1].parts[-1] = value; a frozen dataclass on the way is replaced by an updated copy."""
+    obj = chain[-1]
+    if type(obj).__dataclass_params__.frozen:
+        _set_field(chain[:-1], parts[:-1], dataclasses.replace(obj, **{parts[-1]: value}))
+    else:
+        setattr(obj, parts[-1], value)
 
 
 def load_presets(folder: Path = CONFIG_ROOT / "methods") -> List[Preset]:

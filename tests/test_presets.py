@@ -79,6 +79,8 @@ def test_a_typo_stops_with_the_file_the_key_and_the_nearest_field(tmp_path):
         build(read_preset(tmp_path / "base.yaml"), configs.BASES)
     apply_overrides(cfg, {"pipeline.model.background_color": [1, 1, 1]}, "f.yaml")
     assert cfg.pipeline.model.background_color == (1.0, 1.0, 1.0)
+    apply_overrides(cfg, {"pipeline.model.density.reset_scale_hold": 7}, "f.yaml")  # a frozen sub-config is rebuilt
+    assert cfg.pipeline.model.density.reset_scale_hold == 7 and configs.sugar2d_base().pipeline.model.density.reset_scale_hold == 0
 
 
 def test_the_preview_budget_is_what_the_demo_trains():

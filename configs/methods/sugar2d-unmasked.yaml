@@ -11,8 +11,12 @@
 # whole decay over it (RESULTS, realistic scenes: the position learning rate of a short run):
 # object Chamfer 5% (cow) and 15% (bunny) lower over two seeds each; the cow's ground (removed by
 # the default object-only export) came out rougher, the bunny's flatter.
+# The scales are held for 100 steps after each opacity reset (RESULTS, surface bias: opacity resets):
+# with every surfel at opacity 0.01 the loss grows them, and larger flat surfels sit further inside a
+# curved surface; held, the offset is 0.03-0.05 px smaller (cow, bunny), object Chamfer -6% (cow) and
+# within the seeds' spread (bunny), and the resets still clear the bunny's floaters.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -22,3 +26,4 @@ overrides:
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
   pipeline.model.mesh.keep_seen: true
   pipeline.model.position_lr_decay: cut
+  pipeline.model.density.reset_scale_hold: 100
