@@ -242,15 +242,20 @@ class Sugar2DModel(Model):
         self.optimizers = optimizers.optimizers if hasattr(optimizers, "optimizers") else optimizers
         self.gauss_params["scales"].requires_grad_(not self.scales_held(step))
 
+    def last_reset(self, step: int) -> int:
+        """The step after which the latest opacity reset before `step` was done; 0 if none was."""
+        s = self.schedule
+        if not self.config.density.opacity_reset:
+            return 0
+        reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)
+        return reset if 0 < reset < s.densify_until else 0
+
     def scales_held(self, step: int) -> bool:
         """Whether `step` lies within `density.reset_scale_hold` steps after an opacity reset: with
         every surfel nearly transparent the photometric loss grows them, and on a curved surface
         larger surfels sit further inside (benchmarks/RESULTS.md, surface bias)."""
-        d, s = self.config.density, self.schedule
-        if not d.opacity_reset or d.reset_scale_hold <= 0 or step <= 0:
-            return False
-        last_reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)  # done after that step
-        return 0 < last_reset < s.densify_until and step - last_reset <= d.reset_scale_hold
+        reset = self.last_reset(step)
+        return reset > 0 and step - reset <= self.config.density.reset_scale_hold
 
     def update_to_step(self, step: int) -> None:
         self.step = step
@@ -266,9 +271,8 @@ class Sugar2DModel(Model):
             if means2d.grad is not None and len(radii) == self.num_points:
                 self.density_stats.accumulate(means2d.grad, radii, width, height)
             if step > s.densify_from and step % s.densify_interval == 0:
-                last_reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)  # before this step
-                paused = (self.config.density.opacity_reset and last_reset > 0
-                          and step - last_reset < self.config.density.reset_prune_pause)
+                reset = self.last_reset(step)
+                paused = reset > 0 and step - reset < self.config.density.reset_prune_pause
                 counts = densify_and_prune(self.gauss_params, self.optimizers, self.density_stats, self.config.density,
                                            self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
                                            generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step))
