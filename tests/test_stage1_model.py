@@ -129,7 +129,9 @@ def test_scales_are_held_after_each_opacity_reset():
     assert adam_steps("scales") == held[0] and adam_steps("means") == held[1] + 5  # steps 31-35 left the scales
     _train(model, optimizers, callbacks, 36, 37, cameras, targets)
     assert adam_steps("scales") == held[0] + 1
-    assert not _model().scales_held(31)  # 2DGS: no hold
+    paper = _model()
+    paper.configure_schedule(TOTAL)
+    assert paper.last_reset(31) == 30 and not paper.scales_held(31)  # 2DGS: a reset, no hold
 
 
 def test_densification_window_is_one_pass_over_the_training_views():

@@ -242,13 +242,16 @@ class Sugar2DModel(Model):
         self.optimizers = optimizers.optimizers if hasattr(optimizers, "optimizers") else optimizers
         self.gauss_params["scales"].requires_grad_(not self.scales_held(step))
 
+    def resets_after(self, step: int) -> bool:
+        """Whether the opacities are reset after `step` (2DGS: every interval while densifying)."""
+        s = self.schedule
+        return self.config.density.opacity_reset and 0 < step < s.densify_until and step % s.opacity_reset_interval == 0
+
     def last_reset(self, step: int) -> int:
         """The step after which the latest opacity reset before `step` was done; 0 if none was."""
-        s = self.schedule
-        if not self.config.density.opacity_reset:
-            return 0
-        reset = s.opacity_reset_interval * ((step - 1) // s.opacity_reset_interval)
-        return reset if 0 < reset < s.densify_until else 0
+        interval = self.schedule.opacity_reset_interval
+        reset = interval * ((step - 1) // interval)
+        return reset if self.resets_after(reset) else 0
 
     def scales_held(self, step: int) -> bool:
         """Whether `step` lies within `density.reset_scale_hold` steps after an opacity reset: with
@@ -278,7 +281,7 @@ class Sugar2DModel(Model):
                                            generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step))
                 CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}, "
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
-            if self.config.density.opacity_reset and step > 0 and step % s.opacity_reset_interval == 0:
+            if self.resets_after(step):
                 reset_opacity(self.gauss_params, self.optimizers, self.config.density.reset_opacity)
 
     def dbscan_prune(self, step: int) -> None:
