@@ -1,0 +1,67 @@
+"""A copy of a `sugar2d-synth` scene whose aligned priors are its exact GT maps (CPU, no training).
+
+The same photos, SfM points and cameras; `priors/depth` and `priors/normal` hold the GT depth and the
+GT normals (camera frame, OpenCV axes, as the priors are stored) wherever the GT has a surface, and
+the scene's own aligned prior where it has none (the sky: 0 or its far value, so the sky labels stay
+the prior's). Separates what the priors' errors do from what the photos and the training do:
+
+  python benchmarks/exact_prior_scene.py SCENE OUT
+
+`images/`, `gt/` and `masks/` are linked, not copied.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+
+def camera_normals(normal_world: np.ndarray, c2w: np.ndarray) -> np.ndarray:
+    """World-frame normals [H,W,3] to the camera frame with OpenCV axes (x right, y down, z forward)."""
+    n = normal_world @ c2w[:3, :3]  # R^T n per pixel: nerfstudio's (OpenGL) camera axes
+    n[..., 1:] *= -1.0
+    return n
+
+
+def write(scene: Path, out: Path) -> int:
+    if out.exists():
+        raise SystemExit(f"{out}: already exists")
+    meta = json.loads((scene / "transforms.json").read_text())
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    (tmp / "priors" / "depth").mkdir(parents=True)
+    (tmp / "priors" / "normal").mkdir()
+    for name in ("images", "gt", "masks"):
+        if (scene / name).exists():
+            os.symlink((scene / name).resolve(), tmp / name)
+    for name in ("gt_mesh.ply", "sparse_pc.ply", "transforms.json"):
+        shutil.copy(scene / name, tmp / name)
+    shutil.copy(scene / "priors" / "manifest.json", tmp / "priors" / "manifest.json")
+    for frame in meta["frames"]:
+        stem = Path(frame["file_path"]).stem
+        depth_gt = np.load(scene / "gt" / "depth" / f"{stem}.npy")
+        surface = depth_gt > 0
+        depth = np.where(surface, depth_gt, np.load(scene / "priors" / "depth" / f"{stem}.npy"))
+        normal_gt = camera_normals(np.load(scene / "gt" / "normal" / f"{stem}.npy"), np.asarray(frame["transform_matrix"]))
+        normal = np.where(surface[..., None], normal_gt, np.load(scene / "priors" / "normal" / f"{stem}.npy"))
+        np.save(tmp / "priors" / "depth" / f"{stem}.npy", depth.astype(np.float32))
+        np.save(tmp / "priors" / "normal" / f"{stem}.npy", normal.astype(np.float32))
+    tmp.rename(out)
+    return len(meta["frames"])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("scene", type=Path)
+    parser.add_argument("out", type=Path)
+    args = parser.parse_args()
+    print(f"wrote {args.out}: {write(args.scene, args.out)} views with the GT maps as priors")
+
+
+if __name__ == "__main__":
+    main()
