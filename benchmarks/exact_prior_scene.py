@@ -31,6 +31,9 @@ def camera_normals(normal_world: np.ndarray, c2w: np.ndarray) -> np.ndarray:
 def write(scene: Path, out: Path) -> int:
     if out.exists():
         raise SystemExit(f"{out}: already exists")
+    for need in ("transforms.json", "gt/depth", "gt/normal", "priors/depth", "priors/normal"):
+        if not (scene / need).exists():
+            raise SystemExit(f"{scene / need}: missing (expected a sugar2d-synth scene with GT maps and aligned priors)")
     meta = json.loads((scene / "transforms.json").read_text())
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -41,7 +44,8 @@ def write(scene: Path, out: Path) -> int:
             os.symlink((scene / name).resolve(), tmp / name)
     for name in ("gt_mesh.ply", "sparse_pc.ply", "transforms.json"):
         shutil.copy(scene / name, tmp / name)
-    shutil.copy(scene / "priors" / "manifest.json", tmp / "priors" / "manifest.json")
+    if (scene / "priors" / "manifest.json").exists():
+        shutil.copy(scene / "priors" / "manifest.json", tmp / "priors" / "manifest.json")
     for frame in meta["frames"]:
         stem = Path(frame["file_path"]).stem
         depth_gt = np.load(scene / "gt" / "depth" / f"{stem}.npy")
