@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from sugar2d_method.frames import FLIP_YZ
 
-def camera_normals(normal_world: np.ndarray, c2w: np.ndarray) -> np.ndarray:
-    """World-frame normals [H,W,3] to the camera frame with OpenCV axes (x right, y down, z forward)."""
-    n = normal_world @ c2w[:3, :3]  # R^T n per pixel: nerfstudio's (OpenGL) camera axes
-    n[..., 1:] *= -1.0
-    return n
+
+def camera_normals(normal_world: np.ndarray, c2w_gl: np.ndarray) -> np.ndarray:
+    """World-frame normals [H,W,3] to the camera frame with OpenCV axes, for a nerfstudio (OpenGL) c2w."""
+    return normal_world @ (c2w_gl @ FLIP_YZ)[:3, :3]  # R_c2w^T n per pixel
 
 
 def write(scene: Path, out: Path) -> int:
@@ -34,9 +34,20 @@ def write(scene: Path, out: Path) -> int:
     for need in ("transforms.json", "gt/depth", "gt/normal", "priors/depth", "priors/normal"):
         if not (scene / need).exists():
             raise SystemExit(f"{scene / need}: missing (expected a sugar2d-synth scene with GT maps and aligned priors)")
-    meta = json.loads((scene / "transforms.json").read_text())
     tmp = out.with_name(f".{out.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        count = _fill(scene, tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    tmp.rename(out)
+    return count
+
+
+def _fill(scene: Path, tmp: Path) -> int:
+    """Write the copy into `tmp`; returns the number of views."""
+    meta = json.loads((scene / "transforms.json").read_text())
     (tmp / "priors" / "depth").mkdir(parents=True)
     (tmp / "priors" / "normal").mkdir()
     for name in ("images", "gt", "masks"):
@@ -55,7 +66,6 @@ def write(scene: Path, out: Path) -> int:
         normal = np.where(surface[..., None], normal_gt, np.load(scene / "priors" / "normal" / f"{stem}.npy"))
         np.save(tmp / "priors" / "depth" / f"{stem}.npy", depth.astype(np.float32))
         np.save(tmp / "priors" / "normal" / f"{stem}.npy", normal.astype(np.float32))
-    tmp.rename(out)
     return len(meta["frames"])
 
 
