@@ -12,6 +12,15 @@ silhouette is left out; rendered alpha >= 0.5), in pixel footprints at the pixel
 If the spread of rendered - GT is mostly view-specific, the TSDF's average over views should cancel
 it; what survives in mesh - GT is error every view agrees on (the surfels' own shape).
 
+The silhouette: on the pixels beside the mask's edge where the GT depth jumps by more than
+JUMP (relative) to the other side (the ground contact and self-occlusion steps below it are left
+out), a mask pixel whose rendered depth is not within JUMP/2 of its GT depth is eroded, an outside
+pixel with a GT surface (not the sky, which a run without a learned sky draws with surfels) whose
+rendered depth is nearer than its GT by JUMP/2 is dilated; (eroded - dilated) over the
+edge's pixel count is the silhouette's inward shift in pixels (the mask is the object at pixel
+centres, so an unbiased render scores 0; the edge's pixel count is about 1.2x its length, so a disk
+rendered 1 px smaller reads 0.86 px).
+
 `--fuse` then fuses the same rendered views again with a multi-view consistency filter (a pixel is
 kept when its point, projected into the NEIGHBOURS nearest views, lands within TOL_PX
 footprints of their rendered depth in at least MIN_AGREE of them; `--filters TOL_PX:MIN_AGREE:NEIGHBOURS[:checked] ...`; `checked` keeps the pixels no neighbour sees within 10 TOL_PX) and scores both meshes as
@@ -34,7 +43,7 @@ import numpy as np
 import open3d as o3d
 import torch
 from PIL import Image
-from scipy.ndimage import binary_erosion
+from scipy.ndimage import binary_erosion, maximum_filter, minimum_filter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -47,6 +56,22 @@ def robust(x: np.ndarray) -> dict:
     med = float(np.median(x))
     return {"median": med, "rstd": float(1.4826 * np.median(np.abs(x - med))), "rms": float(np.sqrt((x ** 2).mean())),
             "p90_abs": float(np.percentile(np.abs(x), 90))}
+
+
+def silhouette_shift(depth: np.ndarray, gt: np.ndarray, mask: np.ndarray, jump: float = 0.2) -> tuple[float, int]:
+    """(inward shift in px, edge pixel count) of a rendered depth map's object silhouette against the
+    pixel-centre `mask`, where the GT depth jumps by more than `jump` across the edge (sky = far)."""
+    far = np.where(gt > 0, gt, np.inf)
+    obj_near = minimum_filter(np.where(mask, far, np.inf), size=3)  # the object's depth beside an outside pixel
+    bg_far = maximum_filter(np.where(mask, 0.0, far), size=3)  # the background's depth beside a mask pixel
+    inner = mask & (bg_far > far * (1 + jump))
+    outer = ~mask & (gt > 0) & (far > obj_near * (1 + jump))  # not the sky: surfels drawing it would count
+    rendered = np.where(depth > 0, depth, np.inf)
+    with np.errstate(invalid="ignore"):  # inf - inf where a mask pixel renders nothing: not within reach
+        eroded = inner & ~(np.abs(rendered - far) <= 0.5 * jump * far)
+    dilated = outer & (rendered < far * (1 - 0.5 * jump))
+    edge = int(inner.sum())
+    return (float(eroded.sum()) - float(dilated.sum())) / max(edge, 1), edge
 
 
 def raycast_depth(scene: o3d.t.geometry.RaycastingScene, K: np.ndarray, c2w: np.ndarray, h: int, w: int) -> np.ndarray:
@@ -134,16 +159,17 @@ def main() -> None:
         stem = Path(path).stem
         K, c2w = true_camera(meta, frame_of[stem])
         gt = np.load(a.scene / synth["gt_depth_dir"] / f"{stem}.npy")
-        mask = np.asarray(Image.open(a.scene / "masks" / f"{stem}.png")) >= 128
-        mask = binary_erosion(mask, iterations=2)
+        full_mask = np.asarray(Image.open(a.scene / "masks" / f"{stem}.png")) >= 128
+        mask = binary_erosion(full_mask, iterations=2)
         depth = views[idx][0] / scale
+        shift, edge = silhouette_shift(depth, gt, full_mask)
         h, w = gt.shape
         zm = raycast_depth(rc, K, c2w, h, w)
         sel = mask & (gt > 0) & (depth > 0) & np.isfinite(zm)
         foot = gt[sel] / K[0, 0]
         e = {"render_gt": (depth[sel] - gt[sel]) / foot, "mesh_gt": (zm[sel] - gt[sel]) / foot,
              "render_mesh": (depth[sel] - zm[sel]) / foot}
-        row = {"view": stem, "pixels": int(sel.sum())}
+        row = {"view": stem, "pixels": int(sel.sum()), "silhouette_shift_px": shift, "silhouette_edge_px": edge}
         for k, v in e.items():
             pooled[k].append(v)
             row[k] = robust(v)
@@ -151,12 +177,15 @@ def main() -> None:
     summary = {k: robust(np.concatenate(v)) for k, v in pooled.items()}
     summary["view_offsets_rstd"] = float(np.std([r["render_gt"]["median"] for r in rows]))
     summary["within_view_rstd_median"] = float(np.median([r["render_gt"]["rstd"] for r in rows]))
+    edges = np.array([r["silhouette_edge_px"] for r in rows], dtype=float)
+    summary["silhouette_shift_px"] = float(np.dot(edges, [r["silhouette_shift_px"] for r in rows]) / max(edges.sum(), 1))
     print(f"{'object pixels, px footprints':>30} {'median':>8} {'rstd':>8} {'rms':>8} {'p90|e|':>8}")
     for k in pooled:
         s = summary[k]
         print(f"{k:>30} {s['median']:>8.3f} {s['rstd']:>8.3f} {s['rms']:>8.3f} {s['p90_abs']:>8.3f}")
     print(f"views' own offsets: std {summary['view_offsets_rstd']:.3f} px; within-view rstd, median over views "
           f"{summary['within_view_rstd_median']:.3f} px")
+    print(f"silhouette: {summary['silhouette_shift_px']:+.3f} px inward (edge-weighted over views; negative = dilated)")
     result = {"summary": summary, "views": rows}
     if a.fuse:
         region = ObjectRegion.from_meta(meta)
