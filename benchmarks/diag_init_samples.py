@@ -3,12 +3,14 @@
 Draws the paper's centre-weighted samples (1000 per view, `stage1/init.py`) from the `priors/` of all
 the scene's views, in the scene's own frame, and applies each `init-depth-correction` to them, then compares
 each sample's depth with the GT depth of its pixel (`gt/depth`): the median of d / d_GT - 1 (signed, > 0 = too
-deep), the median and 90th percentile of
+deep) and the same in pixel footprints (`px_median`, along the ray; `px_mean_trimmed` the mean within
+`TRIM_PX`), the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
-and the samples dropped and moved; the same on the object alone where the scene has masks. Needs the scene's images, priors, SfM points and GT maps.
+and the samples dropped and moved; the same on the object alone where the scene has masks, and on its
+interior and its edge band (`EDGE_BAND_PX` of the mask's edge). Needs the scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
-      [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges]
+      [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord] [--drop-unconfirmed]
 """
 
 from __future__ import annotations
@@ -21,10 +23,14 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 from PIL import Image
+from scipy.ndimage import binary_erosion
 
 from sugar2d_method.data.datamanager import PriorView
 from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.stage1 import init
+
+TRIM_PX = 3.0  # px_mean_trimmed: the mean of the errors within this many pixel footprints (the tail left out)
+EDGE_BAND_PX = 5  # object_edge: the object's samples within this many pixels of its mask's edge
 
 
 def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray], list[np.ndarray]]:
@@ -46,9 +52,11 @@ def scene_views(scene: Path) -> tuple[list[PriorView], list[np.ndarray], list[np
     return views, gts, masks
 
 
-def _stats(e: np.ndarray) -> dict:
+def _stats(e: np.ndarray, fx: np.ndarray) -> dict:
     ok = np.isfinite(e)
-    return {"rel_median": float(np.median(e[ok])), "abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
+    px = e[ok] * fx[ok]
+    near = np.abs(px) < TRIM_PX
+    return {"px_median": float(np.median(px)), "px_mean_trimmed": float(px[near].mean()) if near.any() else float("nan"), "rel_median": float(np.median(e[ok])), "abs_rel_median": float(np.median(np.abs(e[ok]))), "abs_rel_p90": float(np.percentile(np.abs(e[ok]), 90)),
             "deeper_than_5pct": float((e[ok] > 0.05).mean()), "shallower_than_5pct": float((e[ok] < -0.05).mean())}
 
 
@@ -65,9 +73,10 @@ def _drawable(view: PriorView, skip_depth_edges: bool) -> np.ndarray:
 
 
 def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], sfm: np.ndarray,
-                  correction: str, per_image: int, skip_depth_edges: bool) -> dict:
+                  correction: str, per_image: int, skip_depth_edges: bool, surface: str,
+                  drop_unconfirmed: bool) -> dict:
     rng = np.random.default_rng(0)
-    errors, on_object, drawn, kept, moved = [], [], 0, 0, 0
+    errors, on_object, interior, fxs, drawn, kept, moved = [], [], [], [], 0, 0, 0
     start = time.time()
     for i, view in enumerate(views):
         h, w = view.depth.shape
@@ -75,7 +84,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
         if correction == "multiview":
             factor = init.multiview_correction(views, i, init.backproject(view, rows, cols)[0])
         elif correction == "photometric":
-            factor = init.photometric_correction(views, i, rows, cols)
+            factor = init.photometric_correction(views, i, rows, cols, surface, drop_unconfirmed)
         elif correction == "sfm-local":
             factor = init.local_correction(view, sfm, rows, cols)
         else:
@@ -84,38 +93,44 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
         drawn, kept, moved = drawn + len(rows), kept + int(keep.sum()), moved + int((factor[keep] != 1).sum())
         errors.append(_relative_error(view, gts[i], rows[keep], cols[keep], factor[keep]))
         on_object.append(masks[i][rows[keep], cols[keep]])
-    e, obj = np.concatenate(errors), np.concatenate(on_object)
-    out = {"correction": correction, "skip_depth_edges": skip_depth_edges, "samples": drawn, "dropped": drawn - kept, "moved": moved,
-           "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e)}
+        interior.append(binary_erosion(masks[i], iterations=EDGE_BAND_PX)[rows[keep], cols[keep]])
+        fxs.append(np.full(int(keep.sum()), view.K[0, 0]))
+    e, obj, inner, fx = (np.concatenate(a) for a in (errors, on_object, interior, fxs))
+    out = {"correction": correction, "sweep_surface": surface, "drop_unconfirmed": drop_unconfirmed, "skip_depth_edges": skip_depth_edges, "samples": drawn, "dropped": drawn - kept, "moved": moved,
+           "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e, fx)}
     if obj.any():
-        out["object"] = {"samples": int(obj.sum()), **_stats(e[obj])}
+        out["object"] = {"samples": int(obj.sum()), **_stats(e[obj], fx[obj])}
+        for name, part in (("object_interior", inner), ("object_edge", obj & ~inner)):
+            if part.any():
+                out[name] = {"samples": int(part.sum()), **_stats(e[part], fx[part])}
     return {**out, "seconds": round(time.time() - start, 1)}
 
 
 def photometric_sweep(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], per_image: int,
-                      thresholds: list[float], skip_depth_edges: bool) -> list[dict]:
+                      thresholds: list[float], skip_depth_edges: bool, surface: str) -> list[dict]:
     """The photometric correction at each NCC threshold (one plane sweep, the same samples as above):
     the samples' errors, and among the samples it moves the share that it moves the wrong way
     (|error| grows by more than 2% of the depth: a false match)."""
     rng = np.random.default_rng(0)
-    before, best, score, on_object = [], [], [], []
+    before, best, score, on_object, fxs = [], [], [], [], []
     for i, view in enumerate(views):
         h, w = view.depth.shape
         rows, cols = init.sample_centre_pixels(w, h, per_image, _drawable(view, skip_depth_edges), rng)
-        factor, ncc = init.photometric_search(views, i, rows, cols)
+        factor, ncc = init.photometric_search(views, i, rows, cols, surface)
         before.append(_relative_error(view, gts[i], rows, cols, np.ones(len(rows))))
         best.append(_relative_error(view, gts[i], rows, cols, factor))
         score.append(ncc)
         on_object.append(masks[i][rows, cols])
-    e0, e1, ncc, obj = (np.concatenate(a) for a in (before, best, score, on_object))
+        fxs.append(np.full(len(rows), view.K[0, 0]))
+    e0, e1, ncc, obj, fx = (np.concatenate(a) for a in (before, best, score, on_object, fxs))
     rows = []
     for t in thresholds:
         move = ncc >= t
         e = np.where(move, e1, e0)
         wrong = move & np.isfinite(e0) & (np.abs(e1) > np.abs(e0) + 0.02)
-        row = {"correction": "photometric", "skip_depth_edges": skip_depth_edges, "min_ncc": t, "moved": int(move.sum()), "moved_wrong": int(wrong.sum()), **_stats(e)}
+        row = {"correction": "photometric", "sweep_surface": surface, "skip_depth_edges": skip_depth_edges, "min_ncc": t, "moved": int(move.sum()), "moved_wrong": int(wrong.sum()), **_stats(e, fx)}
         if obj.any():
-            row["object"] = {"moved": int((move & obj).sum()), "moved_wrong": int((wrong & obj).sum()), **_stats(e[obj])}
+            row["object"] = {"moved": int((move & obj).sum()), "moved_wrong": int((wrong & obj).sum()), **_stats(e[obj], fx[obj])}
         rows.append(row)
     return rows
 
@@ -128,13 +143,18 @@ def main() -> None:
     ap.add_argument("--ncc-thresholds", type=float, nargs="*", default=[],
                     help="also sweep the photometric correction's PH_MIN_NCC over these")
     ap.add_argument("--skip-depth-edges", action="store_true", help="draw as init-skip-depth-edges does")
+    ap.add_argument("--sweep-surface", choices=["plane", "chord"], default="plane",
+                    help="the photometric correction's patch surface, as init-sweep-surface")
+    ap.add_argument("--drop-unconfirmed", action="store_true", help="as init-drop-unconfirmed does")
     args = ap.parse_args()
     views, gts, masks = scene_views(args.scene)
     sfm = np.asarray(o3d.io.read_point_cloud(str(args.scene / "sparse_pc.ply")).points)
     for correction in args.corrections:
-        print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image, args.skip_depth_edges)), flush=True)
+        print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image, args.skip_depth_edges,
+                                        args.sweep_surface, args.drop_unconfirmed)), flush=True)
     if args.ncc_thresholds:
-        for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds, args.skip_depth_edges):
+        for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds, args.skip_depth_edges,
+                                      args.sweep_surface):
             print(json.dumps(row), flush=True)
 
 

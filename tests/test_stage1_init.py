@@ -8,8 +8,9 @@ import torch
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
-from sugar2d_method.stage1.init import (EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales, prior_init,
-                                        quats_from_normals, sample_centre_pixels)
+from sugar2d_method.stage1.init import (EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
+                                        photometric_correction, photometric_search, prior_init, quats_from_normals,
+                                        sample_centre_pixels)
 from tests.helpers import look_at_c2w_gl
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -212,6 +213,77 @@ def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_t
         view.image[:] = 0.5
     flat = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="photometric", **kwargs)
     np.testing.assert_allclose(flat.means, paper.means)
+
+
+def test_drop_unconfirmed_drops_the_textured_samples_the_photos_reject_and_keeps_the_textureless():
+    rng = np.random.default_rng(7)
+    errors = rng.uniform(-0.04, 0.04, (12, 3))
+    errors[:, 0] -= errors[:, 0].mean()
+    views = []
+    for k in range(12):
+        az = 2 * np.pi * k / 12
+        views.append(_plane_view(np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5]), tuple(errors[k]), seed=k,
+                                 textured=True))
+    views[0].image[5:25, 5:35] = rng.uniform(size=(20, 30, 1))  # texture no other view sees (a highlight, an occluder)
+    views[0].image[35:55, 45:75] = 0.5  # textureless: no photo can judge it
+    rows, cols = [a.ravel() for a in np.mgrid[8:22:2, 8:32:2]]  # inside the rejected texture
+    flat_rows, flat_cols = [a.ravel() for a in np.mgrid[38:52:2, 48:72:2]]  # inside the textureless patch
+    good_rows, good_cols = [a.ravel() for a in np.mgrid[30:50:2, 10:30:2]]  # the plane every view sees
+    for drop in (False, True):
+        noise = photometric_correction(views, 0, rows, cols, drop_unconfirmed=drop)
+        flat = photometric_correction(views, 0, flat_rows, flat_cols, drop_unconfirmed=drop)
+        good = photometric_correction(views, 0, good_rows, good_cols, drop_unconfirmed=drop)
+        assert np.isnan(noise).mean() > (0.8 if drop else -1) and (drop or np.isfinite(noise).all())
+        np.testing.assert_array_equal(flat, 1.0)  # the textureless keep their prior depth either way
+        assert np.isfinite(good).mean() > 0.95 and (good != 1.0).mean() > 0.9  # moved by the photos
+    kwargs = dict(per_image=1000, max_points=75000, use_depth=True, use_normals=False, correction="photometric")
+    kept = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), **kwargs)
+    dropped = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), drop_unconfirmed=True, **kwargs)
+    assert len(kept.means) - 400 < len(dropped.means) < len(kept.means) - 50  # view 0's rejected samples
+
+
+def _sphere_view(centre: np.ndarray, w=64, h=48, f=60.0, radius=0.5) -> PriorView:
+    """A camera at `centre` looking at a textured sphere at the origin, with the exact depth and normals
+    as its prior (a dark background without prior)."""
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    c2w = look_at_c2w_gl(centre) @ FLIP
+    x, y = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    d = np.stack([x, y, np.ones_like(x)], -1) @ np.linalg.inv(K).T @ c2w[:3, :3].T  # world directions, z-depth 1
+    o = c2w[:3, 3]
+    b, a = d @ o, (d * d).sum(-1)
+    disc = b * b - a * (o @ o - radius**2)
+    hit_sphere = disc > 0
+    depth = np.where(hit_sphere, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0.0)
+    hit = o + d * depth[..., None]
+    freq = np.random.default_rng(99).normal(size=(16, 3)) * 12.0  # the same texture in every view
+    phase = np.random.default_rng(98).uniform(0, 2 * np.pi, 16)
+    grey = np.where(hit_sphere, 0.5 + 0.4 * np.sin(hit @ freq.T + phase).mean(-1), 0.1)
+    normal = np.where(hit_sphere[..., None], (hit / radius) @ c2w[:3, :3], 0.0)
+    return PriorView(K=K, c2w=c2w, image=np.repeat(grey[..., None], 3, -1).astype(np.float32),
+                     depth=depth.astype(np.float32), normal=normal.astype(np.float32), mask=None)
+
+
+def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface():
+    """Exact priors on a sphere 20 px in curvature radius: the planar patch's outer pixels lie behind
+    the tangent plane, so the best plane sits behind the surface; the chords follow it."""
+    from scipy.ndimage import binary_erosion
+
+    views = [_sphere_view(np.array([2.0 * np.cos(a), 2.0 * np.sin(a), 0.6 + 0.3 * (k % 2)]))
+             for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False))]
+    offsets = {}
+    for surface in ("plane", "chord"):
+        found = []
+        for i, view in enumerate(views):
+            inner = binary_erosion(view.depth > 0, iterations=8)
+            rows, cols = sample_centre_pixels(64, 48, 200, inner, np.random.default_rng(i))
+            factor, score = photometric_search(views, i, rows, cols, surface)
+            found.append(np.log(factor[score >= 0.5]) * view.K[0, 0])  # depth error in pixel footprints
+        offsets[surface] = np.concatenate(found)
+    assert len(offsets["chord"]) > 1500
+    assert np.median(offsets["plane"]) > 0.3  # the plane sweep's bias: behind the surface
+    assert abs(np.median(offsets["chord"])) < 0.2 and abs(np.median(offsets["chord"])) < np.median(offsets["plane"]) / 3
+    with pytest.raises(ValueError, match="init_sweep_surface"):
+        photometric_search(views, 0, rows, cols, "prior")
 
 
 def test_skip_depth_edges_draws_no_sample_beside_a_jump_of_the_prior_depth():

@@ -292,6 +292,15 @@ def test_priors_required_unless_turned_off():
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})
 
 
+@pytest.mark.parametrize("option", [{"init_drop_unconfirmed": True}, {"init_sweep_surface": "chord"}])
+def test_the_plane_sweep_options_need_the_photometric_correction(option):
+    name = next(iter(option))
+    with pytest.raises(ValueError, match=f"{name}: needs init_depth_correction 'photometric'"):
+        Sugar2DModelConfig(**option).setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
+                                           metadata={"prior_views": lambda: []},
+                                           seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
+
+
 def test_the_confidence_weight_needs_confidence_maps():
     with pytest.raises(ValueError, match="normal_prior_confidence: the scene's priors have no normal confidence"):
         Sugar2DModelConfig(normal_prior_confidence=True).setup(

@@ -42,8 +42,24 @@ minus the mean of the best `PH_BEST` normalised cross-correlations (NCC) of the 
 neighbour that is occluded there or sees a highlight does not count. A sample moves only where its
 own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches `PH_MIN_NCC`; the rest
 (textureless surfaces, occlusion in most neighbours) keep their prior depth, so nothing is dropped.
+With `drop_unconfirmed` the textured samples whose best depth the photos still reject (mean NCC below
+`PH_MIN_NCC` although at least one neighbour sees the patch) are dropped instead: most of them lie
+where the prior is worst (blurred occlusion edges, behind the object), several % of the depth off,
+and only the textureless ones, which no photo can judge, keep the prior.
 The prior's error is smooth and a few % of the depth, several pixels of parallax; the photos place a
 textured sample to a fraction of a pixel.
+
+A plane is the surface's tangent only at the sample: on a curved surface the patch's outer pixels lie
+behind it (on a convex object), so the best plane sits about <r²>H/2 behind the surface at the sample
+(r the patch offsets, H the mean curvature), most of all near the silhouette, where the surface turns
+away. With `surface="chord"` (not in the paper) each patch pixel gets its own plane through the
+sample, with the mean of the sample's and that pixel's prior normals as normal: on a sphere that is
+exactly the chord from the sample to the pixel's surface point, so the patch follows the curvature
+the prior normals describe, to second order on any smooth surface. Only the patch pixels on the
+sample's own surface (a valid prior depth within `EDGE_JUMP` in log depth of the sample's) take part
+in the NCC; a pixel across a depth edge keeps the sample's plane, and a sample with fewer than
+`PH_MIN_SUPPORT` of its patch on its surface (at an occlusion edge) is swept with the plane's whole
+patch, as without chords.
 
 With `skip_depth_edges` (not in the paper) no sample is drawn within `EDGE_RADIUS` pixels of a jump in
 the prior depth (the window's largest and smallest valid depths differ by more than `EDGE_JUMP` in log
@@ -85,6 +101,7 @@ PH_MAX_ANGLE_DEG = 60.0  # ... the largest angle between the two views' optical 
 PH_BEST = 3  # ... the best this many NCCs are averaged (occlusion, highlights)
 PH_MIN_NCC = 0.5  # ... a sample moves only where that mean reaches this
 PH_MIN_STD = 0.02  # ... and its own patch's grey std reaches this (texture; images in [0, 1])
+PH_MIN_SUPPORT = 0.5  # surface "chord": the chords where this share of the patch lies on the sample's surface
 PH_CHUNK = 256  # samples per batch (memory)
 EDGE_RADIUS = PH_HALF  # skip_depth_edges: half-size in pixels of the window around a sample
 EDGE_JUMP = PH_RANGE  # ... a jump is a log-depth range within the window above this
@@ -251,18 +268,25 @@ def _grey(view: PriorView):
     return torch.from_numpy(np.ascontiguousarray(view.image, dtype=np.float32).mean(-1))[None, None]
 
 
-def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray,
+                           surface: str = "plane", drop_unconfirmed: bool = False) -> np.ndarray:
     """Per-sample depth factor [n] of the photometric correction of view `index`'s samples at pixels
-    (rows, cols) (see the module docstring); 1 where the photos do not decide."""
-    factor, score = photometric_search(views, index, rows, cols)
-    return np.where(score >= PH_MIN_NCC, factor, 1.0)
+    (rows, cols) (see the module docstring); 1 where the photos do not decide, NaN (drop) where
+    `drop_unconfirmed` and the photos reject a textured sample."""
+    factor, score = photometric_search(views, index, rows, cols, surface)
+    out = np.where(score >= PH_MIN_NCC, factor, 1.0)
+    if drop_unconfirmed:
+        out[(score > -1.0) & (score < PH_MIN_NCC)] = np.nan
+    return out
 
 
 def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
-                       cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                       cols: np.ndarray, surface: str = "plane") -> tuple[np.ndarray, np.ndarray]:
     """The plane sweep of the photometric correction: per sample the best depth factor [n] and its
     mean NCC of the best `PH_BEST` neighbours [n] (-1 where the patch has no texture or too few
-    neighbours exist)."""
+    neighbours exist); `surface` "plane" or "chord" (see the module docstring)."""
+    if surface not in ("plane", "chord"):
+        raise ValueError(f"init_sweep_surface: expected 'plane' or 'chord', got {surface!r}")
     import torch
     import torch.nn.functional as F
 
@@ -278,21 +302,40 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
     ref_grey = _grey(view)[0, 0].numpy()
     pr = np.clip(rows[:, None] + dv[None], 0, h - 1)
     pc = np.clip(cols[:, None] + du[None], 0, w - 1)
+    depth0 = view.depth[rows, cols].astype(np.float64)[:, None]  # [n,1]
+    prior = view.depth[pr, pc].astype(np.float64)  # [n,P]
+    # "chord": only the patch pixels on the sample's own surface (a valid prior depth without a jump), and
+    # the plane's whole patch where too few are
+    own = (prior > 0) & (np.abs(np.log(np.maximum(prior, 1e-12) / depth0)) <= EDGE_JUMP)
+    chords = np.full(n, surface == "chord") & (own.mean(1) >= PH_MIN_SUPPORT)
+    weight = np.where(chords[:, None], own, True).astype(np.float64)
+    support = weight.sum(1)  # [n] >= 1 (the sample's own pixel)
     ref = ref_grey[pr, pc].astype(np.float64)  # [n,P]
-    ref = ref - ref.mean(1, keepdims=True)
-    ref_std = np.sqrt((ref**2).mean(1))
+    ref = (ref - (ref * weight).sum(1, keepdims=True) / support[:, None]) * weight
+    ref_std = np.sqrt((ref**2).sum(1) / support)
     textured = ref_std >= PH_MIN_STD
-    # patch points on the prior-normal plane through the sample, at depth factor 1: B [n,P,3] (camera frame)
+    # patch points at depth factor 1 (camera frame), B [n,P,3]: on the plane through the sample with its
+    # prior normal ("plane"), or per pixel on the plane whose normal is the mean of its own and the
+    # sample's prior normals ("chord")
     Kinv = np.linalg.inv(view.K)
     rays = np.stack([pc + 0.5, pr + 0.5, np.ones_like(pc, dtype=np.float64)], -1) @ Kinv.T  # [n,P,3]
     ray0 = np.stack([cols + 0.5, rows + 0.5, np.ones(n)], -1) @ Kinv.T  # [n,3]
     nrm = view.normal[rows, cols].astype(np.float64)
     has_normal = np.linalg.norm(nrm, axis=1) > 0.5
-    nrm = np.where(has_normal[:, None], nrm, np.array([0.0, 0.0, -1.0]))
+    nrm = np.where(has_normal[:, None], nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12),
+                   np.array([0.0, 0.0, -1.0]))
+    plane = np.broadcast_to(nrm[:, None, :], rays.shape)
+    if chords.any():
+        pix_nrm = view.normal[pr, pc].astype(np.float64)  # [n,P,3]
+        length = np.linalg.norm(pix_nrm, axis=-1, keepdims=True)
+        use = (chords[:, None] & own)[..., None] & (length > 0.5) & has_normal[:, None, None]
+        chord = plane + pix_nrm / np.maximum(length, 1e-12)
+        chord /= np.maximum(np.linalg.norm(chord, axis=-1, keepdims=True), 1e-12)
+        plane = np.where(use, chord, plane)
     with np.errstate(divide="ignore", invalid="ignore"):
-        rho = (nrm * ray0).sum(-1)[:, None] / (nrm[:, None, :] * rays).sum(-1)
+        rho = (plane * ray0[:, None, :]).sum(-1) / (plane * rays).sum(-1)
     rho = np.where(np.isfinite(rho), np.clip(rho, 0.5, 2.0), 1.0)  # grazing planes: clamp the slant
-    base = rays * (view.depth[rows, cols].astype(np.float64)[:, None, None] * rho[..., None])
+    base = rays * (depth0 * rho)[..., None]
     greys = [_grey(views[j]) for j in neighbours]
     maps = []  # per neighbour: M [3,3], b [3] with pixel_homogeneous = t · M B + b
     for j in neighbours:
@@ -300,12 +343,15 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
         w2c = np.linalg.inv(other.c2w)
         maps.append((other.K @ w2c[:3, :3] @ view.c2w[:3, :3], other.K @ (w2c[:3, :3] @ view.c2w[:3, 3] + w2c[:3, 3]),
                      other.depth.shape))
-    ref_t = torch.from_numpy(ref / np.maximum(ref_std, 1e-12)[:, None]).float()  # [n,P] unit-variance
+    ref_t = torch.from_numpy(ref / np.maximum(ref_std, 1e-12)[:, None]).float()  # [n,P] unit weighted variance, 0 off the weights
+    weight_t = torch.from_numpy(weight)
 
     def mean_ncc(sel: np.ndarray, log_t: np.ndarray) -> np.ndarray:
         """Mean of the best PH_BEST NCCs [s,G] of samples `sel` at depth factors exp(log_t) [s,G]."""
         t = torch.from_numpy(np.exp(log_t)).float()[:, :, None, None]  # [s,G,1,1]
         ref_sel = ref_t[sel][:, None].double()  # [s,1,P]
+        w_sel = weight_t[sel][:, None]  # [s,1,P]
+        w_sum = w_sel.sum(-1)  # [s,1]
         scores = []
         for (M, b, (hj, wj)), grey in zip(maps, greys):
             mb = torch.from_numpy(base[sel] @ M.T).float()[:, None]  # [s,1,P,3]
@@ -315,9 +361,9 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
             grid = torch.stack([2 * u / wj - 1, 2 * v / hj - 1], -1).reshape(1, -1, 1, 2)
             vals = F.grid_sample(grey, grid, mode="bilinear", padding_mode="border", align_corners=False)
             vals = vals.reshape(z.shape).double()  # [s,G,P]
-            vals = vals - vals.mean(-1, keepdim=True)
-            std = vals.pow(2).mean(-1).sqrt()
-            ncc = (vals * ref_sel).mean(-1) / std.clamp_min(1e-6)
+            vals = (vals - (vals * w_sel).sum(-1, keepdim=True) / w_sum[..., None]) * w_sel
+            std = (vals.pow(2).sum(-1) / w_sum).sqrt()
+            ncc = (vals * ref_sel).sum(-1) / w_sum / std.clamp_min(1e-6)
             centre = hom[..., PH_HALF * (2 * PH_HALF + 1) + PH_HALF, :]
             cu, cv = centre[..., 0] / centre[..., 2].clamp_min(1e-9), centre[..., 1] / centre[..., 2].clamp_min(1e-9)
             inside = (centre[..., 2] > 1e-9) & (cu >= 0) & (cu < wj) & (cv >= 0) & (cv < hj) & (std > 1e-6)
@@ -370,10 +416,12 @@ def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
 
 def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
-               correction: str = "none", skip_depth_edges: bool = False) -> InitPoints:
+               correction: str = "none", skip_depth_edges: bool = False,
+               drop_unconfirmed: bool = False, sweep_surface: str = "plane") -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
-    `correction` "none" (paper), "sfm-local", "multiview" or "photometric"; `skip_depth_edges` draws
-    no sample near a jump of the prior depth."""
+    `correction` "none" (paper), "sfm-local", "multiview" or "photometric" (its patch on `sweep_surface`
+    "plane" or "chord"; with `drop_unconfirmed`, the textured samples the photos reject are dropped);
+    `skip_depth_edges` draws no sample near a jump of the prior depth."""
     if correction not in ("none", "sfm-local", "multiview", "photometric"):
         raise ValueError("init_depth_correction: expected 'none', 'sfm-local', 'multiview' or 'photometric', "
                          f"got {correction!r}")
@@ -400,11 +448,11 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
             factor = local_correction(view, sfm_xyz, r, c)
         elif correction == "multiview" and len(views) > 1:
             factor = multiview_correction(views, index, p)
+        elif correction == "photometric" and len(views) > 1:
+            factor = photometric_correction(views, index, r, c, sweep_surface, drop_unconfirmed)
+        if factor is not None:
             keep = np.isfinite(factor)
             r, c, p, n, factor = r[keep], c[keep], p[keep], n[keep], factor[keep]
-        elif correction == "photometric" and len(views) > 1:
-            factor = photometric_correction(views, index, r, c)
-        if factor is not None:
             centre = view.c2w[:3, 3]
             p = centre + (p - centre) * factor[:, None]
         xyz.append(p)

@@ -57,6 +57,8 @@ class Sugar2DModelConfig(ModelConfig):
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
     init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
+    init_drop_unconfirmed: bool = False  # not in the paper: init_depth_correction photometric drops the textured samples the photos reject instead of keeping their prior depth (stage1/init.py)
+    init_sweep_surface: Literal["plane", "chord"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, or following the prior normals' curvature (chords; stage1/init.py)
     init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
     init_max_points: int = 75000  # cap on the initial surfel count (paper §2.1)
@@ -115,6 +117,11 @@ class Sugar2DModel(Model):
 
     # --- construction -------------------------------------------------------------------------
     def populate_modules(self) -> None:
+        for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
+                           ("init_sweep_surface", self.config.init_sweep_surface != "plane")):
+            if used and self.config.init_depth_correction != "photometric":
+                raise ValueError(f"pipeline.model.{name}: needs init_depth_correction 'photometric' "
+                                 f"(got {self.config.init_depth_correction!r})")
         init = self._initial_points()
         n = len(init.means)
         means = torch.as_tensor(init.means, dtype=torch.float32)
@@ -181,7 +188,9 @@ class Sugar2DModel(Model):
         init = prior_init(views, xyz, rgb, self.config.init_pixels_per_image, self.config.init_max_points,
                           use_depth=self.config.init_depth_samples, use_normals=self.config.init_normals,
                           seed=self.config.seed, correction=self.config.init_depth_correction,
-                          skip_depth_edges=self.config.init_skip_depth_edges)
+                          skip_depth_edges=self.config.init_skip_depth_edges,
+                          drop_unconfirmed=self.config.init_drop_unconfirmed,
+                          sweep_surface=self.config.init_sweep_surface)
         if len(init.means) < 4 and "prior_views" in metadata and provider is None:
             # inference mode (no images loaded): the checkpoint replaces these placeholders
             return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
