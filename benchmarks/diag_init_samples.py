@@ -6,8 +6,8 @@ each sample's depth with the GT depth of its pixel (`gt/depth`): the median of d
 deep) and the same in pixel footprints (`px_median`, along the ray; `px_mean_trimmed` the mean within
 `TRIM_PX`), the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
-and the samples dropped and moved; the same on the object alone where the scene has masks, and on its
-interior and its edge band (`EDGE_BAND_PX` of the mask's edge). Needs the scene's images, priors, SfM points and GT maps.
+and the samples dropped and moved; the same on the object alone where the scene has masks, on its
+interior, on its edge band (`EDGE_BAND_PX` of the mask's edge) and off it (the ground). Needs the scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
       [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord] [--drop-unconfirmed]
@@ -100,7 +100,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
            "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e, fx)}
     if obj.any():
         out["object"] = {"samples": int(obj.sum()), **_stats(e[obj], fx[obj])}
-        for name, part in (("object_interior", inner), ("object_edge", obj & ~inner)):
+        for name, part in (("object_interior", inner), ("object_edge", obj & ~inner), ("off_object", ~obj)):
             if part.any():
                 out[name] = {"samples": int(part.sum()), **_stats(e[part], fx[part])}
     return {**out, "seconds": round(time.time() - start, 1)}

@@ -292,6 +292,22 @@ def test_priors_required_unless_turned_off():
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})
 
 
+def test_the_views_window_can_be_a_fraction_of_a_pass():
+    def interval(passes: float, total: int) -> int:
+        cfg = Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0,
+                                 densify_window="views", densify_window_passes=passes)
+        model = cfg.setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=44, metadata={},
+                          seed_points=(torch.randn(150, 3), torch.zeros(150, 3, dtype=torch.uint8)))
+        model.configure_schedule(total)
+        return model.schedule.densify_interval
+
+    assert (interval(1.0, 1000), interval(0.5, 1000), interval(0.25, 1000)) == (44, 22, 11)
+    assert interval(0.01, 1000) == 3  # never shorter than the paper's proportions
+    assert interval(0.5, 30000) == 100  # a 30k run keeps the paper's interval
+    with pytest.raises(ValueError, match="densify_window_passes: expected a positive fraction"):
+        interval(0.0, 1000)
+
+
 @pytest.mark.parametrize("option", [{"init_drop_unconfirmed": True}, {"init_sweep_surface": "chord"}])
 def test_the_plane_sweep_options_need_the_photometric_correction(option):
     name = next(iter(option))

@@ -15,8 +15,12 @@
 # with every surfel at opacity 0.01 the loss grows them, and larger flat surfels sit further inside a
 # curved surface; held, the offset is 0.03-0.05 px smaller (cow, bunny), object Chamfer -6% (cow) and
 # within the seeds' spread (bunny), and the resets still clear the bunny's floaters.
+# A short run densifies twice per pass over the views (`densify-window views` at half a pass; RESULTS,
+# surface bias: the plane sweep's own offset): object Chamfer -14% on the bunny over two seeds (the
+# seeds spread by 8%), -2% on the cow (within its seeds), the offset the same; 36% more surfels,
+# nearly all on the ground and the sky, and about 20% more time. A 30k run keeps the paper's interval.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -27,3 +31,4 @@ overrides:
   pipeline.model.mesh.keep_seen: true
   pipeline.model.position_lr_decay: cut
   pipeline.model.density.reset_scale_hold: 100
+  pipeline.model.densify_window_passes: 0.5

@@ -72,6 +72,7 @@ class Sugar2DModelConfig(ModelConfig):
     position_lr_decay: Literal["stretched", "cut"] = "stretched"  # a run shorter than 30k: 2DGS's position decay (1.6e-4 -> 1.6e-6) stretched over it, or the paper's curve cut at the run's end (not in the paper; identical at 30k)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     densify_window: Literal["auto", "views", "scaled"] = "auto"  # densification interval of a short run: "scaled" as every step (paper proportions), "views" at least one pass over the training views (stage1/schedule.py, not in the paper); auto = views without masks, scaled with them
+    densify_window_passes: float = 1.0  # the "views" window in passes over the training views (not in the paper; stage1/schedule.py): 0.5 densifies twice per pass
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
@@ -117,6 +118,9 @@ class Sugar2DModel(Model):
 
     # --- construction -------------------------------------------------------------------------
     def populate_modules(self) -> None:
+        if not self.config.densify_window_passes > 0:
+            raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
+                             f"training views, got {self.config.densify_window_passes}")
         for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
                            ("init_sweep_surface", self.config.init_sweep_surface != "plane")):
             if used and self.config.init_depth_correction != "photometric":
@@ -213,7 +217,7 @@ class Sugar2DModel(Model):
     @property
     def schedule(self) -> RunSchedule:
         total = int(self.schedule_total) or PAPER_ITERATIONS
-        views = int(self.num_train_data) if self.densify_window == "views" else 0
+        views = max(1, round(int(self.num_train_data) * self.config.densify_window_passes)) if self.densify_window == "views" else 0
         return scaled_schedule(total, self.config.schedule, views)
 
     def configure_schedule(self, total: int) -> None:

@@ -17,7 +17,8 @@ scaled interval grew the bundled path-traced bunny to 407k surfels by step 498 o
 step); with masks compositing a random background the surfels live on the object, and there the
 scaled interval measured better (bundled bunny, 1000 iterations: Chamfer 0.00522 with 77k surfels
 against 0.00715 with 37k; benchmarks/RESULTS.md). So "auto" is "views" without masks, "scaled"
-with them.
+with them. The model's `densify_window_passes` sets the `views` window to a fraction of a pass (the
+`views` argument here is then that many views).
 """
 
 from __future__ import annotations
