@@ -7,7 +7,8 @@ deep) and the same in pixel footprints (`px_median`, along the ray; `px_mean_tri
 `TRIM_PX`), the median and 90th percentile of
 |d / d_GT - 1|, the share more than 5% too deep (behind the surface seen there) and too shallow,
 and the samples dropped and moved; the same on the object alone where the scene has masks, on its
-interior, on its edge band (`EDGE_BAND_PX` of the mask's edge) and off it (the ground). Needs the scene's images, priors, SfM points and GT maps.
+interior, on its edge band (`EDGE_BAND_PX` of the mask's edge) and off it (the ground). Needs the
+scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
       [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord] [--drop-unconfirmed]

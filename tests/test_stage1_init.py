@@ -233,7 +233,10 @@ def test_drop_unconfirmed_drops_the_textured_samples_the_photos_reject_and_keeps
         noise = photometric_correction(views, 0, rows, cols, drop_unconfirmed=drop)
         flat = photometric_correction(views, 0, flat_rows, flat_cols, drop_unconfirmed=drop)
         good = photometric_correction(views, 0, good_rows, good_cols, drop_unconfirmed=drop)
-        assert np.isnan(noise).mean() > (0.8 if drop else -1) and (drop or np.isfinite(noise).all())
+        if drop:  # the rejected texture's samples go ...
+            assert np.isnan(noise).mean() > 0.8
+        else:  # ... or keep their prior depth
+            assert np.isfinite(noise).all()
         np.testing.assert_array_equal(flat, 1.0)  # the textureless keep their prior depth either way
         assert np.isfinite(good).mean() > 0.95 and (good != 1.0).mean() > 0.9  # moved by the photos
     kwargs = dict(per_image=1000, max_points=75000, use_depth=True, use_normals=False, correction="photometric")
