@@ -193,15 +193,17 @@ def test_multiview_correction_fuses_the_views_and_drops_what_none_confirms():
     assert len(paper.means) - 600 < len(fused.means) < len(paper.means)  # few samples dropped beside the patch
 
 
-def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_the_rest():
-    rng = np.random.default_rng(6)
+def _textured_plane_ring(rng: np.random.Generator) -> list:
+    """12 cameras in a ring over the textured ground plane, each prior off by its own smooth error
+    (the per-image scale fit leaves no error common to all views)."""
     errors = rng.uniform(-0.04, 0.04, (12, 3))
     errors[:, 0] -= errors[:, 0].mean()
-    views = []
-    for k in range(12):
-        az = 2 * np.pi * k / 12
-        views.append(_plane_view(np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5]), tuple(errors[k]), seed=k,
-                                 textured=True))
+    return [_plane_view(np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5]), tuple(errors[k]), seed=k, textured=True)
+            for k, az in enumerate(2 * np.pi * np.arange(12) / 12)]
+
+
+def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_the_rest():
+    views = _textured_plane_ring(np.random.default_rng(6))
     kwargs = dict(per_image=300, max_points=75000, use_depth=True, use_normals=False)
     paper = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), **kwargs)
     photo = prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), correction="photometric", **kwargs)
@@ -217,13 +219,7 @@ def test_photometric_correction_puts_textured_samples_on_the_surface_and_keeps_t
 
 def test_drop_unconfirmed_drops_the_textured_samples_the_photos_reject_and_keeps_the_textureless():
     rng = np.random.default_rng(7)
-    errors = rng.uniform(-0.04, 0.04, (12, 3))
-    errors[:, 0] -= errors[:, 0].mean()
-    views = []
-    for k in range(12):
-        az = 2 * np.pi * k / 12
-        views.append(_plane_view(np.array([1.5 * np.cos(az), 1.5 * np.sin(az), 2.5]), tuple(errors[k]), seed=k,
-                                 textured=True))
+    views = _textured_plane_ring(rng)
     views[0].image[5:25, 5:35] = rng.uniform(size=(20, 30, 1))  # texture no other view sees (a highlight, an occluder)
     views[0].image[35:55, 45:75] = 0.5  # textureless: no photo can judge it
     rows, cols = [a.ravel() for a in np.mgrid[8:22:2, 8:32:2]]  # inside the rejected texture

@@ -303,11 +303,11 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
     pr = np.clip(rows[:, None] + dv[None], 0, h - 1)
     pc = np.clip(cols[:, None] + du[None], 0, w - 1)
     depth0 = view.depth[rows, cols].astype(np.float64)[:, None]  # [n,1]
-    prior = view.depth[pr, pc].astype(np.float64)  # [n,P]
-    # "chord": only the patch pixels on the sample's own surface (a valid prior depth without a jump), and
-    # the plane's whole patch where too few are
-    own = (prior > 0) & (np.abs(np.log(np.maximum(prior, 1e-12) / depth0)) <= EDGE_JUMP)
-    chords = np.full(n, surface == "chord") & (own.mean(1) >= PH_MIN_SUPPORT)
+    own = np.ones((n, len(dv)), dtype=bool)  # the patch pixels on the sample's own surface
+    if surface == "chord":  # a valid prior depth without a jump; the plane's whole patch where too few are
+        prior = view.depth[pr, pc].astype(np.float64)  # [n,P]
+        own = (prior > 0) & (np.abs(np.log(np.maximum(prior, 1e-12) / depth0)) <= EDGE_JUMP)
+    chords = (surface == "chord") & (own.mean(1) >= PH_MIN_SUPPORT)  # [n]
     weight = np.where(chords[:, None], own, True).astype(np.float64)
     support = weight.sum(1)  # [n] >= 1 (the sample's own pixel)
     ref = ref_grey[pr, pc].astype(np.float64)  # [n,P]
