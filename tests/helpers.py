@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from sugar2d_method.data.datamanager import PriorView
+
 
 def grid_plane(n: int, z: float, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
     """A flat square [lo,hi]^2 at height z as an n x n grid of quads (2 triangles each)."""
@@ -82,3 +84,36 @@ def run_ok(cmd: list, cwd: Path) -> subprocess.CompletedProcess:
     out = subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=900, env=env, cwd=cwd)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     return out
+
+
+def sphere_view(centre: np.ndarray, w=64, h=48, f=60.0, radius=0.5) -> PriorView:
+    """A camera at `centre` looking at a textured sphere at the origin, with the exact depth and normals
+    as its prior (a dark background without prior)."""
+    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
+    c2w = look_at_c2w_gl(centre) @ np.diag([1.0, -1.0, -1.0, 1.0])
+    x, y = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    d = np.stack([x, y, np.ones_like(x)], -1) @ np.linalg.inv(K).T @ c2w[:3, :3].T  # world directions, z-depth 1
+    o = c2w[:3, 3]
+    b, a = d @ o, (d * d).sum(-1)
+    disc = b * b - a * (o @ o - radius**2)
+    hit_sphere = disc > 0
+    depth = np.where(hit_sphere, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0.0)
+    hit = o + d * depth[..., None]
+    freq = np.random.default_rng(99).normal(size=(16, 3)) * 12.0  # the same texture in every view
+    phase = np.random.default_rng(98).uniform(0, 2 * np.pi, 16)
+    grey = np.where(hit_sphere, 0.5 + 0.4 * np.sin(hit @ freq.T + phase).mean(-1), 0.1)
+    normal = np.where(hit_sphere[..., None], (hit / radius) @ c2w[:3, :3], 0.0)
+    return PriorView(K=K, c2w=c2w, image=np.repeat(grey[..., None], 3, -1).astype(np.float32),
+                     depth=depth.astype(np.float32), normal=normal.astype(np.float32), mask=None)
+
+
+def sphere_on_a_wall(noise: float, seed: int = 0) -> tuple[PriorView, np.ndarray]:
+    """A sphere in front of a flat wall (prior normals with per-pixel noise); the sphere's pixels."""
+    view = sphere_view(np.array([0.0, -2.0, 0.0]), w=96, h=72, f=80.0)
+    sphere = view.depth > 0
+    rng = np.random.default_rng(seed)
+    wall = np.array([0.0, 0.0, -1.0]) + rng.normal(scale=noise, size=view.normal.shape)
+    wall /= np.linalg.norm(wall, axis=-1, keepdims=True)
+    view.normal[~sphere] = wall[~sphere]
+    view.depth[~sphere] = 3.0
+    return view, sphere

@@ -14,6 +14,7 @@ from sugar2d_method.stage1.density import (
     append_surfels,
     densify_and_prune,
     keep_surfels,
+    pixel_weights,
     reset_opacity,
     scene_extent,
 )
@@ -129,3 +130,26 @@ def test_scene_extent_is_2dgs():
     centers = torch.tensor([[1.0, 0, 0], [-1.0, 0, 0], [0, 2.0, 0]])
     mean = centers.mean(0)
     assert scene_extent(centers) == pytest.approx(1.1 * float((centers - mean).norm(dim=1).max()))
+
+
+def test_pixel_weights_look_up_the_surfel_centres_pixel():
+    weight_map = torch.arange(12, dtype=torch.float32).reshape(3, 4)  # H=3, W=4
+    K = torch.tensor([[2.0, 0, 2.0], [0, 2.0, 1.5], [0, 0, 1]])
+    viewmat = torch.eye(4)
+    viewmat[2, 3] = 1.0  # the camera 1 behind the origin
+    means = torch.tensor([[0.0, 0.0, 0.0],  # pixel (2, 1.5) -> row 1, col 2
+                          [-0.9, -0.7, 0.0],  # pixel (0.2, 0.1) -> row 0, col 0
+                          [0.0, 0.0, -2.0],  # behind the camera
+                          [5.0, 0.0, 0.0]])  # off the image
+    np.testing.assert_allclose(pixel_weights(weight_map, means, viewmat, K).numpy(), [6.0, 0.0, 1.0, 1.0])
+
+
+def test_accumulate_weights_each_views_gradient_norm():
+    stats, weighted = DensityStats(3), DensityStats(3)
+    grad = torch.tensor([[3.0, 4.0], [1.0, 0.0], [0.0, 2.0]])
+    radii = torch.tensor([1, 1, 0])
+    stats.accumulate(grad, radii, 2, 2)
+    weighted.accumulate(grad, radii, 2, 2, weights=torch.tensor([2.0, 0.5, 3.0]))
+    np.testing.assert_allclose(stats.grad_sum.numpy(), [5.0, 1.0, 0.0])
+    np.testing.assert_allclose(weighted.grad_sum.numpy(), [10.0, 0.5, 0.0])
+    np.testing.assert_array_equal(weighted.count.numpy(), [1, 1, 0])

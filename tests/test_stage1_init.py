@@ -8,10 +8,11 @@ import torch
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
+from sugar2d_method.stage1.curvature import normal_curvature
 from sugar2d_method.stage1.init import (EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
-                                        photometric_correction, photometric_search, prior_init, quats_from_normals,
-                                        sample_centre_pixels)
-from tests.helpers import look_at_c2w_gl
+                                        photometric_correction, photometric_search, prior_init,
+                                        quats_from_normals, sample_centre_pixels, sample_curvature_pixels)
+from tests.helpers import look_at_c2w_gl, sphere_on_a_wall, sphere_view
 
 FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -241,33 +242,12 @@ def test_drop_unconfirmed_drops_the_textured_samples_the_photos_reject_and_keeps
     assert len(kept.means) - 400 < len(dropped.means) < len(kept.means) - 50  # view 0's rejected samples
 
 
-def _sphere_view(centre: np.ndarray, w=64, h=48, f=60.0, radius=0.5) -> PriorView:
-    """A camera at `centre` looking at a textured sphere at the origin, with the exact depth and normals
-    as its prior (a dark background without prior)."""
-    K = np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1]])
-    c2w = look_at_c2w_gl(centre) @ FLIP
-    x, y = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
-    d = np.stack([x, y, np.ones_like(x)], -1) @ np.linalg.inv(K).T @ c2w[:3, :3].T  # world directions, z-depth 1
-    o = c2w[:3, 3]
-    b, a = d @ o, (d * d).sum(-1)
-    disc = b * b - a * (o @ o - radius**2)
-    hit_sphere = disc > 0
-    depth = np.where(hit_sphere, (-b - np.sqrt(np.maximum(disc, 0))) / a, 0.0)
-    hit = o + d * depth[..., None]
-    freq = np.random.default_rng(99).normal(size=(16, 3)) * 12.0  # the same texture in every view
-    phase = np.random.default_rng(98).uniform(0, 2 * np.pi, 16)
-    grey = np.where(hit_sphere, 0.5 + 0.4 * np.sin(hit @ freq.T + phase).mean(-1), 0.1)
-    normal = np.where(hit_sphere[..., None], (hit / radius) @ c2w[:3, :3], 0.0)
-    return PriorView(K=K, c2w=c2w, image=np.repeat(grey[..., None], 3, -1).astype(np.float32),
-                     depth=depth.astype(np.float32), normal=normal.astype(np.float32), mask=None)
-
-
 def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface():
     """Exact priors on a sphere 20 px in curvature radius: the planar patch's outer pixels lie behind
     the tangent plane, so the best plane sits behind the surface; the chords follow it."""
     from scipy.ndimage import binary_erosion
 
-    views = [_sphere_view(np.array([2.0 * np.cos(a), 2.0 * np.sin(a), 0.6 + 0.3 * (k % 2)]))
+    views = [sphere_view(np.array([2.0 * np.cos(a), 2.0 * np.sin(a), 0.6 + 0.3 * (k % 2)]))
              for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False))]
     offsets = {}
     for surface in ("plane", "chord"):
@@ -283,6 +263,25 @@ def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface
     assert abs(np.median(offsets["chord"])) < 0.2 and abs(np.median(offsets["chord"])) < np.median(offsets["plane"]) / 3
     with pytest.raises(ValueError, match="init_sweep_surface"):
         photometric_search(views, 0, rows, cols, "prior")
+
+
+def test_curvature_weighting_draws_more_of_the_samples_on_the_curved_surface():
+    view, sphere = sphere_on_a_wall(noise=0.1)
+    valid = view.depth > 0
+    valid[:, :10] = False  # no prior there
+    kappa = normal_curvature(view.normal, valid)
+    rows, cols = sample_curvature_pixels(96, 72, 4000, valid, kappa, np.random.default_rng(0))
+    assert len(rows) == 4000 and valid[rows, cols].all()
+    centre = sample_centre_pixels(96, 72, 4000, valid, np.random.default_rng(0))
+    assert sphere[rows, cols].mean() > sphere[centre].mean() + 0.1
+    flat = sample_curvature_pixels(96, 72, 4000, valid, np.zeros_like(kappa), np.random.default_rng(0))
+    assert abs(sphere[flat].mean() - sphere[centre].mean()) < 0.03  # no curvature: the centred weights
+    init = prior_init([view], np.zeros((0, 3)), np.zeros((0, 3)), per_image=500, max_points=75000, use_depth=True,
+                      use_normals=True, weighting="curvature")
+    assert len(init.means) == 500
+    with pytest.raises(ValueError, match="init_sample_weighting"):
+        prior_init([view], np.zeros((0, 3)), np.zeros((0, 3)), per_image=500, max_points=75000, use_depth=True,
+                   use_normals=True, weighting="edges")
 
 
 def test_skip_depth_edges_draws_no_sample_beside_a_jump_of_the_prior_depth():

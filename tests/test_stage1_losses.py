@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
 from rasterizer_cuda import normal_from_depth, rasterize_surfels
-from sugar2d_method.stage1.losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, ssim
+from sugar2d_method.stage1.losses import (depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy,
+                                          photometric_loss, ssim)
 
 
 def test_ssim_and_photometric_loss():
@@ -58,3 +61,11 @@ def test_depth_normal_consistency_on_a_tiny_render():
     depth_normal = normal_from_depth(out.depth_median, torch.eye(4), K) * out.alpha.detach()
     # interior 6x6 pixels: 1 - 0.5 * 0.5; 1-pixel border: the depth normal is 0, error 1
     assert float(depth_normal_loss(out.normal.detach(), depth_normal)) == pytest.approx((36 * 0.75 + 28) / 64, abs=1e-4)
+
+
+def test_opacity_entropy_is_lowest_at_zero_and_one():
+    assert float(opacity_entropy(torch.tensor([0.0, 1.0, 1.0]))) < 1e-4
+    assert float(opacity_entropy(torch.tensor([0.5]))) == pytest.approx(math.log(2.0), rel=1e-6)
+    a = torch.tensor([0.3, 0.7], requires_grad=True)
+    opacity_entropy(a).backward()
+    assert a.grad[0] > 0 and a.grad[1] < 0  # descent pushes 0.3 to 0 and 0.7 to 1

@@ -323,3 +323,51 @@ def test_the_confidence_weight_needs_confidence_maps():
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
             metadata={"prior_views": lambda: [], "has_prior_confidence": False},
             seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
+
+
+def _with_prior_normals(targets: list, curved: bool) -> list:
+    """The targets with an image index and a prior normal map: one tilt everywhere, or bending across."""
+    out = []
+    for i, target in enumerate(targets):
+        angle = np.linspace(-1.2, 1.2, W)[None, :].repeat(H, 0) if curved else np.full((H, W), 0.3)
+        normal = np.stack([np.sin(angle), np.zeros_like(angle), -np.cos(angle)], -1)
+        out.append({**target, "image_idx": i, "prior_normal": torch.tensor(normal, dtype=torch.float32)})
+    return out
+
+
+@pytest.mark.parametrize("curved", [False, True])
+def test_curvature_weighting_scales_the_densification_statistic(curved):
+    """Flat prior normals: the weights are 1, the statistic 2DGS's; curved ones change it."""
+    cameras = _cameras()
+    targets = _with_prior_normals(_targets(cameras), curved)
+    stats = {}
+    for weighting in ("gradient", "curvature"):
+        model = _model(metadata={"prior_views": lambda: []}, densify_weighting=weighting)
+        optimizers = _setup(model)
+        _train(model, optimizers, _callbacks(model, optimizers), 0, 4, cameras, targets)  # before the first densification
+        stats[weighting] = model.density_stats.grad_sum.clone()
+    assert stats["gradient"].abs().sum() > 0
+    if curved:
+        assert not torch.allclose(stats["curvature"], stats["gradient"])
+    else:
+        torch.testing.assert_close(stats["curvature"], stats["gradient"])
+
+
+def test_opacity_entropy_runs_after_densification_then_prunes_the_half_transparent():
+    cameras, targets = _cameras(), _targets(_cameras())
+    model = _model(lambda_opacity_entropy=0.1)
+    optimizers = _setup(model)
+    callbacks = _callbacks(model, optimizers)
+    s = model.schedule
+    assert (s.densify_until, s.entropy_until) == (150, 170)  # 15000 and 17000 of 30000, scaled to 300
+    assert not model.opacity_entropy_active(149) and model.opacity_entropy_active(150) and not model.opacity_entropy_active(170)
+    _train(model, optimizers, callbacks, 0, 160, cameras, targets)
+    model.step = 160
+    outputs = model.get_outputs(cameras[0:1])
+    assert "opacity_entropy" in model.get_loss_dict(outputs, targets[0])
+    _train(model, optimizers, callbacks, 160, 171, cameras, targets)
+    assert (torch.sigmoid(model.gauss_params["opacities"]) >= 0.5).all()
+    assert model.num_points > 0
+    model.step = 171
+    outputs = model.get_outputs(cameras[0:1])
+    assert "opacity_entropy" not in model.get_loss_dict(outputs, targets[0])

@@ -5,7 +5,9 @@ parameter and the matching rows of its optimizer's moments (zero rows for new su
 Constants are 2DGS's (`arguments/__init__.py`, `scene/gaussian_model.py`): gradient threshold 2e-4
 on the mean NDC-space gradient norm, clone if max scale ≤ 1% of the scene extent else split into 2
 children sampled in the surfel plane (std (s_u, s_v, 0)) with scales / 1.6, prune opacity < 0.05 and,
-after the size-prune step, max scale > 10% of the extent. After an opacity reset the opacity prune
+after the size-prune step, max scale > 10% of the extent. With the model's `densify_weighting`
+curvature (not in the paper) each view's gradient norm is weighted by `pixel_weights` of the view's
+prior-normal curvature map before it is averaged (`stage1/curvature.py`). After an opacity reset the opacity prune
 waits `reset_prune_pause` steps (absolute, not scaled): in 2DGS the next densification comes 100
 steps after a reset, and a short run's scaled interval would prune every surfel before any recovers. 2DGS's 20-pixel screen-size test never
 fires (its max_radii2D is zeroed by the densification just before the test), so it is not applied.
@@ -96,12 +98,29 @@ class DensityStats(nn.Module):
         self.grad_sum = torch.zeros(n, device=self.grad_sum.device)
         self.count = torch.zeros(n, device=self.count.device)
 
-    def accumulate(self, means2d_grad: Tensor, radii: Tensor, width: int, height: int) -> None:
-        """Add the NDC-space gradient norm (pixel gradient × (W/2, H/2)) of the visible surfels."""
+    def accumulate(self, means2d_grad: Tensor, radii: Tensor, width: int, height: int,
+                   weights: Optional[Tensor] = None) -> None:
+        """Add the NDC-space gradient norm (pixel gradient × (W/2, H/2)) of the visible surfels, times
+        their `weights` [N] if given (`densify_weighting` curvature)."""
         vis = radii > 0
         ndc = means2d_grad * torch.tensor([width / 2.0, height / 2.0], dtype=means2d_grad.dtype, device=means2d_grad.device)
-        self.grad_sum[vis] += ndc[vis].norm(dim=-1).to(self.grad_sum)
+        norm = ndc.norm(dim=-1) if weights is None else ndc.norm(dim=-1) * weights.to(ndc)
+        self.grad_sum[vis] += norm[vis].to(self.grad_sum)
         self.count[vis] += 1
+
+
+def pixel_weights(weight_map: Tensor, means: Tensor, viewmat: Tensor, K: Tensor) -> Tensor:
+    """`weight_map` [H,W] at the pixel of each surfel centre [N,3] in the view (world-to-camera
+    `viewmat`, OpenCV axes); 1 for a centre behind the camera or off the image."""
+    cam = means @ viewmat[:3, :3].T + viewmat[:3, 3]
+    z = cam[:, 2]
+    pix = cam @ K.T
+    h, w = weight_map.shape
+    col = torch.floor(pix[:, 0] / z.clamp_min(1e-9))
+    row = torch.floor(pix[:, 1] / z.clamp_min(1e-9))
+    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    index = (row.clamp(0, h - 1) * w + col.clamp(0, w - 1)).long()
+    return torch.where(inside, weight_map.reshape(-1)[index], torch.ones_like(z))
 
 
 def split_children(params: nn.ParameterDict, sel: Tensor, cfg: DensityConfig, generator: torch.Generator) -> Dict[str, Tensor]:

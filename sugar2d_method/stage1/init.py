@@ -61,6 +61,15 @@ in the NCC; a pixel across a depth edge keeps the sample's plane, and a sample w
 `PH_MIN_SUPPORT` of its patch on its surface (at an occlusion edge) is swept with the plane's whole
 patch, as without chords.
 
+With `weighting="curvature"` (not in the paper) the centred Gaussian's pixel weights are multiplied
+by (1 + κ/κ̄)/2, κ the pixel's curvature in the prior normals (`stage1/curvature.py`) and κ̄ its
+mean over the view's valid pixels: a pixel of the
+view's mean curvature gets twice a flat one's weight, and the sample count is the same. A flat
+surface (a ground, a wall) is drawn with few large surfels as well as with many, while a curved one
+needs them small: the flat surfels of a curved surface sit inside it, the more the larger they are
+(benchmarks/RESULTS.md, surface bias). Drawn with replacement from these weights (the centred draw
+repeats pixels too).
+
 With `skip_depth_edges` (not in the paper) no sample is drawn within `EDGE_RADIUS` pixels of a jump in
 the prior depth (the window's largest and smallest valid depths differ by more than `EDGE_JUMP` in log
 depth; a pixel next to an invalid one counts too). A monocular network blurs its depth across an
@@ -82,6 +91,8 @@ from scipy.spatial.transform import Rotation
 from sklearn.neighbors import NearestNeighbors
 
 from sugar2d_method.data.datamanager import PriorView
+
+from .curvature import curvature_weights, normal_curvature
 
 CENTRE_SIGMA = 0.25602546608510435  # solves (erf(1/(4σ√2)) / erf(1/(2σ√2)))² = 1/2
 MAX_DRAW_ROUNDS = 20
@@ -136,6 +147,19 @@ def sample_centre_pixels(width: int, height: int, n: int, valid: Optional[np.nda
         cols.append(c[:need])
         need -= len(rows[-1])
     return np.concatenate(rows), np.concatenate(cols)
+
+
+def sample_curvature_pixels(width: int, height: int, n: int, valid: np.ndarray, curvature: np.ndarray,
+                            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """`n` pixel indices (rows, cols) on `valid` pixels, weighted by the centred Gaussian × (1 + κ/κ̄)/2."""
+    cols, rows = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    weight = np.exp(-0.5 * (((cols - width / 2.0) / (CENTRE_SIGMA * width)) ** 2
+                            + ((rows - height / 2.0) / (CENTRE_SIGMA * height)) ** 2)) * valid
+    weight = weight * curvature_weights(curvature, valid)
+    if not weight.sum() > 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    idx = rng.choice(weight.size, n, p=(weight / weight.sum()).ravel())
+    return idx // width, idx % width
 
 
 def depth_edges(depth: np.ndarray) -> np.ndarray:
@@ -417,14 +441,18 @@ def orient_points(points: np.ndarray, views: Sequence[PriorView]) -> np.ndarray:
 def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndarray, per_image: int,
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
                correction: str = "none", skip_depth_edges: bool = False,
-               drop_unconfirmed: bool = False, sweep_surface: str = "plane") -> InitPoints:
+               drop_unconfirmed: bool = False, sweep_surface: str = "plane",
+               weighting: str = "centre") -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
     `correction` "none" (paper), "sfm-local", "multiview" or "photometric" (its patch on `sweep_surface`
     "plane" or "chord"; with `drop_unconfirmed`, the textured samples the photos reject are dropped);
-    `skip_depth_edges` draws no sample near a jump of the prior depth."""
+    `skip_depth_edges` draws no sample near a jump of the prior depth; `weighting` "centre" (paper)
+    or "curvature" (the centred weights times the prior normals' curvature term)."""
     if correction not in ("none", "sfm-local", "multiview", "photometric"):
         raise ValueError("init_depth_correction: expected 'none', 'sfm-local', 'multiview' or 'photometric', "
                          f"got {correction!r}")
+    if weighting not in ("centre", "curvature"):
+        raise ValueError(f"init_sample_weighting: expected 'centre' or 'curvature', got {weighting!r}")
     rng = np.random.default_rng(seed)
     sfm_xyz = np.asarray(sfm_xyz, dtype=np.float64).reshape(-1, 3)
     sfm_rgb = np.asarray(sfm_rgb, dtype=np.float64).reshape(-1, 3)
@@ -441,7 +469,11 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
             valid &= ~depth_edges(view.depth)
         if view.mask is not None:
             valid &= view.mask
-        r, c = sample_centre_pixels(w, h, per_image, valid, rng)
+        if weighting == "curvature":
+            curvature = normal_curvature(view.normal, valid & (np.linalg.norm(view.normal, axis=-1) > 0.5))
+            r, c = sample_curvature_pixels(w, h, per_image, valid, curvature, rng)
+        else:
+            r, c = sample_centre_pixels(w, h, per_image, valid, rng)
         p, n = backproject(view, r, c)
         factor = None
         if correction == "sfm-local" and len(sfm_xyz):

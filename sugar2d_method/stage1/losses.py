@@ -60,6 +60,13 @@ def distortion_loss(distortion: Tensor) -> Tensor:
     return distortion.mean()
 
 
+def opacity_entropy(opacities: Tensor) -> Tensor:
+    """SuGaR's opacity entropy: the mean of -(a log a + (1 - a) log(1 - a)) over the opacities [N], lowest
+    at 0 and 1, so half-transparent surfels turn opaque or vanish."""
+    a = opacities.clamp(1e-6, 1 - 1e-6)
+    return -(a * torch.log(a) + (1 - a) * torch.log(1 - a)).mean()
+
+
 def psnr(pred: Tensor, gt: Tensor) -> Tensor:
     """PSNR (dB) of images in [0,1]; the prediction is clamped to [0,1] first."""
     mse = ((pred.clamp(0, 1) - gt) ** 2).mean()

@@ -31,9 +31,11 @@ from sugar2d_method.frames import FLIP_YZ
 from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
-from .density import DensityConfig, DensityStats, densify_and_prune, keep_surfels, reset_opacity, scene_extent
+from .curvature import curvature_weights, normal_curvature
+from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
+                      scene_extent)
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
-from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, photometric_loss, psnr, ssim
+from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
 from .sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
@@ -59,6 +61,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
     init_drop_unconfirmed: bool = False  # not in the paper: init_depth_correction photometric drops the textured samples the photos reject instead of keeping their prior depth (stage1/init.py)
     init_sweep_surface: Literal["plane", "chord"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, or following the prior normals' curvature (chords; stage1/init.py)
+    init_sample_weighting: Literal["centre", "curvature"] = "centre"  # paper §2.1: centre-weighted depth samples; "curvature" (not in the paper) also weights them by the prior normals' curvature (stage1/init.py)
     init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
     init_max_points: int = 75000  # cap on the initial surfel count (paper §2.1)
@@ -73,6 +76,8 @@ class Sugar2DModelConfig(ModelConfig):
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     densify_window: Literal["auto", "views", "scaled"] = "auto"  # densification interval of a short run: "scaled" as every step (paper proportions), "views" at least one pass over the training views (stage1/schedule.py, not in the paper); auto = views without masks, scaled with them
     densify_window_passes: float = 1.0  # the "views" window in passes over the training views (not in the paper; stage1/schedule.py): 0.5 densifies twice per pass
+    lambda_opacity_entropy: float = 0.0  # not in 2D-SuGaR: SuGaR's coarse-stage opacity entropy (0.1 there) on the visible surfels from the end of densification for 2000 paper steps, then the surfels below opacity 0.5 pruned (stage1/schedule.py entropy_until); 0 = off
+    densify_weighting: Literal["gradient", "curvature"] = "gradient"  # 2DGS: clone/split by the mean view-space gradient; "curvature" (not in the paper) weights each view's gradient by (1 + κ/κ̄)/2 of the prior normals' curvature at the surfel's pixel (mean 1 over the view; stage1/curvature.py)
     density: DensityConfig = field(default_factory=DensityConfig)  # 2DGS densification constants
     mask_rgb_loss: bool = False  # splatfacto-style: drop masked-out pixels from Lp (2DGS trains unmasked)
     mask_boundary_px: int = 0  # pixels within this many of a binary mask's edge are left out of Lp under a random background (stage1/background.py)
@@ -88,6 +93,9 @@ class Sugar2DModelConfig(ModelConfig):
     mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
     mesh: MeshExtractionConfig = field(default_factory=MeshExtractionConfig)  # TSDF mesh extraction settings
     seed: int = 0  # initialisation sampling; split noise is seeded by (seed, step), so resuming repeats it
+
+
+ENTROPY_PRUNE_OPACITY = 0.5  # SuGaR prune_hard_opacity_threshold, after its entropy window
 
 
 def _view_matrices(camera: Cameras) -> Tuple[Tensor, Tensor, Tensor, int, int]:
@@ -166,6 +174,9 @@ class Sugar2DModel(Model):
         self.extent = 1.0
         self.optimizers: Dict[str, torch.optim.Optimizer] = {}
         self._last_render: Optional[tuple] = None
+        self._last_view: Optional[tuple] = None
+        self._densify_weights: Optional[Tensor] = None  # this step's per-surfel weights (densify_weighting)
+        self._curvature_weights: Dict[int, Tensor] = {}  # per training image: (1 + κ/κ̄)/2
         self._last_rotation: Optional[Tensor] = None
         CONSOLE.log(f"sugar2d: {n} initial surfels ({len(self._sfm()[0])} SfM points)")
 
@@ -179,9 +190,11 @@ class Sugar2DModel(Model):
     def _initial_points(self) -> InitPoints:
         metadata = self.kwargs.get("metadata", {}) or {}
         uses_views = self.config.init_depth_samples or self.config.init_normals
-        needs_priors = uses_views or self.config.lambda_normal_prior > 0 or self.config.lambda_sky_alpha > 0
+        needs_priors = (uses_views or self.config.lambda_normal_prior > 0 or self.config.lambda_sky_alpha > 0
+                        or self.config.densify_weighting == "curvature")
         if needs_priors and "prior_views" not in metadata:
-            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior / lambda_sky_alpha need prior maps, "
+            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior / lambda_sky_alpha / "
+                             "densify_weighting curvature need prior maps, "
                              "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
         if self.config.normal_prior_confidence and metadata.get("has_prior_confidence") is False:
             raise ValueError("pipeline.model.normal_prior_confidence: the scene's priors have no normal confidence "
@@ -194,7 +207,8 @@ class Sugar2DModel(Model):
                           seed=self.config.seed, correction=self.config.init_depth_correction,
                           skip_depth_edges=self.config.init_skip_depth_edges,
                           drop_unconfirmed=self.config.init_drop_unconfirmed,
-                          sweep_surface=self.config.init_sweep_surface)
+                          sweep_surface=self.config.init_sweep_surface,
+                          weighting=self.config.init_sample_weighting)
         if len(init.means) < 4 and "prior_views" in metadata and provider is None:
             # inference mode (no images loaded): the checkpoint replaces these placeholders
             return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
@@ -242,6 +256,9 @@ class Sugar2DModel(Model):
             TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], self.step_cb, args=[attrs.optimizers]),
             TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.density_step),
         ]
+        if self.config.lambda_opacity_entropy > 0:
+            callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.entropy_prune,
+                                              iters=(self.schedule.entropy_until,)))
         if self.dbscan_active:
             callbacks.append(TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.dbscan_prune,
                                               iters=(self.schedule.dbscan_at,)))
@@ -283,9 +300,10 @@ class Sugar2DModel(Model):
         if last is None or step >= s.densify_until:
             return
         means2d, radii, width, height = last
+        weights, self._densify_weights = self._densify_weights, None
         with torch.no_grad():
             if means2d.grad is not None and len(radii) == self.num_points:
-                self.density_stats.accumulate(means2d.grad, radii, width, height)
+                self.density_stats.accumulate(means2d.grad, radii, width, height, weights)
             if step > s.densify_from and step % s.densify_interval == 0:
                 reset = self.last_reset(step)
                 paused = reset > 0 and step - reset < self.config.density.reset_prune_pause
@@ -296,6 +314,21 @@ class Sugar2DModel(Model):
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
             if self.resets_after(step):
                 reset_opacity(self.gauss_params, self.optimizers, self.config.density.reset_opacity)
+
+    def entropy_prune(self, step: int) -> None:
+        """SuGaR after its opacity entropy: the surfels below opacity 0.5 go."""
+        with torch.no_grad():
+            keep = torch.sigmoid(self.gauss_params["opacities"].detach()[:, 0]) >= ENTROPY_PRUNE_OPACITY
+            removed = int((~keep).sum())
+            keep_surfels(self.gauss_params, self.optimizers, keep)
+            self.density_stats.reset(self.num_points)
+        CONSOLE.log(f"step {step}: opacity entropy done, {removed} surfels below opacity {ENTROPY_PRUNE_OPACITY} "
+                    f"pruned, {self.num_points} left")
+
+    def opacity_entropy_active(self, step: int) -> bool:
+        """Whether `step` lies in the opacity entropy's window (after densification, until entropy_until)."""
+        s = self.schedule
+        return self.config.lambda_opacity_entropy > 0 and s.densify_until <= step < s.entropy_until
 
     def dbscan_prune(self, step: int) -> None:
         """Supplementary §2: keep the largest DBSCAN cluster of surfel centres."""
@@ -356,6 +389,7 @@ class Sugar2DModel(Model):
             outputs.update(normal=_normal_image(out.normal.detach()), depth_normal=_normal_image(depth_normal.detach()))
         if self.training:
             self._last_render = (out.means2d, out.radii, width, height)
+            self._last_view = (viewmat.detach(), K)
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
                            background=background)
         return outputs
@@ -374,7 +408,22 @@ class Sugar2DModel(Model):
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
         return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch, outputs)), "gaussian_count": torch.tensor(float(self.num_points))}
 
+    def _curvature_weight_map(self, batch: Dict) -> Tensor:
+        """(1 + κ/κ̄)/2 [H,W] of the batch's prior normals (1 without a prior), cached per image."""
+        idx = int(batch["image_idx"])
+        if idx not in self._curvature_weights:
+            normal = batch["prior_normal"].cpu().numpy().astype(np.float64)
+            valid = np.linalg.norm(normal, axis=-1) > 0.5
+            weight = curvature_weights(normal_curvature(normal, valid), valid)
+            self._curvature_weights[idx] = torch.as_tensor(weight, dtype=torch.float32, device=self.device)
+        return self._curvature_weights[idx]
+
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
+        if (self.config.densify_weighting == "curvature" and self.training and self._last_view is not None
+                and self.step < self.schedule.densify_until):
+            viewmat, K = self._last_view
+            self._densify_weights = pixel_weights(self._curvature_weight_map(batch), self.gauss_params["means"].detach(),
+                                                  viewmat, K)
         gt = loss_target(batch, outputs, self.background, self.random_background, self.device, self.config.mask_boundary_px)
         mask, s = self._mask(batch), self.schedule
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim,
@@ -392,6 +441,10 @@ class Sugar2DModel(Model):
                 outputs["normal_world"], outputs["depth_normal_world"])
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
+        if self.opacity_entropy_active(self.step) and self._last_render is not None:
+            visible = self._last_render[1] > 0
+            losses["opacity_entropy"] = self.config.lambda_opacity_entropy * opacity_entropy(
+                torch.sigmoid(self.gauss_params["opacities"][visible, 0]))
         if self.sky is not None and self.config.lambda_sky_alpha > 0:  # setup checked the priors are served
             target, weight = sky_labels(batch["prior_depth"].to(self.device), self.config.sky_alpha_margin_px)
             losses["sky_alpha"] = self.config.lambda_sky_alpha * sky_alpha_loss(outputs["accumulation"], target, weight)

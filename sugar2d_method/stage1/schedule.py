@@ -18,7 +18,9 @@ step); with masks compositing a random background the surfels live on the object
 scaled interval measured better (bundled bunny, 1000 iterations: Chamfer 0.00522 with 77k surfels
 against 0.00715 with 37k; benchmarks/RESULTS.md). So "auto" is "views" without masks, "scaled"
 with them. The model's `densify_window_passes` sets the `views` window to a fraction of a pass (the
-`views` argument here is then that many views).
+`views` argument here is then that many views). `entropy_until` ends the optional opacity entropy
+of SuGaR's coarse stage (the model's `lambda_opacity_entropy`), which runs from the end of
+densification for SuGaR's 2000 steps.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class PaperSchedule:
     distortion_from: int = 3000  # 2DGS: λd active after 3000
     depth_normal_from: int = 7000  # 2DGS: λc active after 7000
     dbscan_at: int = 7000  # 2D-SuGaR supplementary §2: DBSCAN pruning at 7k
+    entropy_until: int = 17000  # SuGaR's opacity entropy for 2000 steps after densification (its 7k-9k), then opacities < 0.5 pruned (the model's lambda_opacity_entropy)
 
 
 @dataclass(frozen=True)
@@ -58,6 +61,7 @@ class RunSchedule:
     distortion_from: int
     depth_normal_from: int
     dbscan_at: int
+    entropy_until: int
 
 
 def densify_window(mode: str, metadata: Mapping) -> str:
@@ -83,5 +87,5 @@ def scaled_schedule(total: int, paper: PaperSchedule = PaperSchedule(), views: i
         densify_interval=max(every(paper.densify_interval), min(views, paper.densify_interval)), opacity_reset_interval=every(paper.opacity_reset_interval),
         size_prune_from=at(paper.size_prune_from), sh_interval=every(paper.sh_interval),
         distortion_from=at(paper.distortion_from), depth_normal_from=at(paper.depth_normal_from),
-        dbscan_at=at(paper.dbscan_at),
+        dbscan_at=at(paper.dbscan_at), entropy_until=at(paper.entropy_until),
     )
