@@ -19,12 +19,16 @@
 # surface bias: the plane sweep's own offset): object Chamfer -14% on the bunny over two seeds (the
 # seeds spread by 8%), -2% on the cow (within its seeds), the offset the same; 36% more surfels,
 # nearly all on the ground and the sky, and about 20% more time. A 30k run keeps the paper's interval.
+# The colour layers are 12 pixel footprints deep, not sugar2d-unbiased's 3 (RESULTS, surface bias: the
+# layer depth): over two seeds each the offset is 0.045 px (cow) and 0.085 px (bunny) smaller, 10-40x
+# the seeds' spread, the object Chamfer within 1.3% and F@1% within 0.003 of the 3 px runs; the cow's
+# ground flatter, the bunny's rougher; 7% fewer surfels.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 12 pixel footprints deep (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
-  pipeline.model.layer_tolerance_px: 3.0
+  pipeline.model.layer_tolerance_px: 12.0
   pipeline.model.init_depth_correction: photometric
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight

@@ -5,7 +5,8 @@ normals are box-filtered over `CURV_SMOOTH` pixels first and their change is mea
 ±`CURV_STEP` pixels: κ = |dn/dpixel| in radians per pixel, the change of the normal from one pixel to
 the next. On a sphere of radius R seen face-on from depth D with focal length f it is D / (f R); on a
 plane it is 0 up to the noise left after the filter. Where the stencil leaves the image or meets a
-pixel without a prior, and below `CURV_FLAT`, κ is 0. A depth edge, where one surface occludes another, reads as curved.
+pixel without a prior, and below `CURV_FLAT`, κ is 0. A depth edge, where one surface occludes
+another, reads as curved.
 `curvature_weights` turns κ into weights of mean 1 over the view, (1 + κ/κ̄)/2, which the
 initialisation's sampling and the densification's statistic use.
 """

@@ -7,10 +7,11 @@ on the mean NDC-space gradient norm, clone if max scale ≤ 1% of the scene exte
 children sampled in the surfel plane (std (s_u, s_v, 0)) with scales / 1.6, prune opacity < 0.05 and,
 after the size-prune step, max scale > 10% of the extent. With the model's `densify_weighting`
 curvature (not in the paper) each view's gradient norm is weighted by `pixel_weights` of the view's
-prior-normal curvature map before it is averaged (`stage1/curvature.py`). After an opacity reset the opacity prune
-waits `reset_prune_pause` steps (absolute, not scaled): in 2DGS the next densification comes 100
-steps after a reset, and a short run's scaled interval would prune every surfel before any recovers. 2DGS's 20-pixel screen-size test never
-fires (its max_radii2D is zeroed by the densification just before the test), so it is not applied.
+prior-normal curvature map before it is averaged (`stage1/curvature.py`). After an opacity reset the
+opacity prune waits `reset_prune_pause` steps (absolute, not scaled): in 2DGS the next densification
+comes 100 steps after a reset, and a short run's scaled interval would prune every surfel before any
+recovers. 2DGS's 20-pixel screen-size test never fires (its max_radii2D is zeroed by the
+densification just before the test), so it is not applied.
 """
 
 from __future__ import annotations

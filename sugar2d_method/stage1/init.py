@@ -63,12 +63,11 @@ patch, as without chords.
 
 With `weighting="curvature"` (not in the paper) the centred Gaussian's pixel weights are multiplied
 by (1 + κ/κ̄)/2, κ the pixel's curvature in the prior normals (`stage1/curvature.py`) and κ̄ its
-mean over the view's valid pixels: a pixel of the
-view's mean curvature gets twice a flat one's weight, and the sample count is the same. A flat
-surface (a ground, a wall) is drawn with few large surfels as well as with many, while a curved one
-needs them small: the flat surfels of a curved surface sit inside it, the more the larger they are
-(benchmarks/RESULTS.md, surface bias). Drawn with replacement from these weights (the centred draw
-repeats pixels too).
+mean over the view's valid pixels: a pixel of the view's mean curvature gets twice a flat one's
+weight, and the sample count is the same. The samples move from flat surfaces (a ground, a wall),
+which few large surfels describe, to the curved object, where a denser start measured nearer the
+surface (benchmarks/RESULTS.md, surface bias). Drawn with replacement from these weights (the
+centred draw repeats pixels too).
 
 With `skip_depth_edges` (not in the paper) no sample is drawn within `EDGE_RADIUS` pixels of a jump in
 the prior depth (the window's largest and smallest valid depths differ by more than `EDGE_JUMP` in log
