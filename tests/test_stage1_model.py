@@ -287,6 +287,11 @@ def test_priors_required_unless_turned_off():
     with pytest.raises(ValueError, match="need prior maps"):
         Sugar2DModelConfig().setup(scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
                                    metadata={}, seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
+    with pytest.raises(ValueError, match=r"pipeline.model: densify_weighting curvature need prior maps"):
+        Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0,
+                           densify_weighting="curvature").setup(
+            scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={},
+            seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))
     with pytest.raises(ValueError, match="fewer than 4"):
         Sugar2DModelConfig(init_depth_samples=False, init_normals=False, lambda_normal_prior=0.0).setup(
             scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1, metadata={})

@@ -190,11 +190,14 @@ class Sugar2DModel(Model):
     def _initial_points(self) -> InitPoints:
         metadata = self.kwargs.get("metadata", {}) or {}
         uses_views = self.config.init_depth_samples or self.config.init_normals
-        needs_priors = (uses_views or self.config.lambda_normal_prior > 0 or self.config.lambda_sky_alpha > 0
-                        or self.config.densify_weighting == "curvature")
-        if needs_priors and "prior_views" not in metadata:
-            raise ValueError("pipeline.model: init_depth_samples / init_normals / lambda_normal_prior / lambda_sky_alpha / "
-                             "densify_weighting curvature need prior maps, "
+        users = [name for name, used in (("init_depth_samples", self.config.init_depth_samples),
+                                         ("init_normals", self.config.init_normals),
+                                         ("lambda_normal_prior", self.config.lambda_normal_prior > 0),
+                                         ("lambda_sky_alpha", self.config.lambda_sky_alpha > 0),
+                                         ("densify_weighting curvature", self.config.densify_weighting == "curvature"))
+                 if used]
+        if users and "prior_views" not in metadata:
+            raise ValueError(f"pipeline.model: {' / '.join(users)} need prior maps, "
                              "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
         if self.config.normal_prior_confidence and metadata.get("has_prior_confidence") is False:
             raise ValueError("pipeline.model.normal_prior_confidence: the scene's priors have no normal confidence "
