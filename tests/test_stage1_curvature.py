@@ -26,7 +26,7 @@ def test_normal_curvature_is_zero_where_the_stencil_meets_a_pixel_without_a_prio
     valid = view.depth > 0
     valid[30:40, 40:50] = False  # a hole in the prior, on the sphere
     kappa = normal_curvature(view.normal, valid)
-    touched = ~valid.copy()
+    touched = ~valid
     for shift in (-4, 4):
         touched |= ~np.roll(valid, shift, axis=0) | ~np.roll(valid, shift, axis=1)
     assert (kappa[4:-4, 4:-4][touched[4:-4, 4:-4]] == 0).all()
