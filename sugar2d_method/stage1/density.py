@@ -105,7 +105,9 @@ class DensityStats(nn.Module):
         their `weights` [N] if given (`densify_weighting` curvature)."""
         vis = radii > 0
         ndc = means2d_grad * torch.tensor([width / 2.0, height / 2.0], dtype=means2d_grad.dtype, device=means2d_grad.device)
-        norm = ndc.norm(dim=-1) if weights is None else ndc.norm(dim=-1) * weights.to(ndc)
+        norm = ndc.norm(dim=-1)
+        if weights is not None:
+            norm = norm * weights.to(norm)
         self.grad_sum[vis] += norm[vis].to(self.grad_sum)
         self.count[vis] += 1
 
