@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from .reference import rasterize as reference
+from .reference.composite import LAYER_ANCHORS
 from .reference.rasterize import TileFn
 from .reference.surfel_math import LOWPASS_MODES
 
@@ -138,9 +139,10 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> tuple[str, Ti
     return backend, compiled.tile_rasterizer(backend)
 
 
-def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, fusable: bool,
+def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, layer_anchor: str, fusable: bool,
             unfused: Callable[[TileFn], dict], fused: Callable[[str, TileFn], dict]) -> dict:
-    """Render with `_choose_backend`'s tiles (`layer_tolerance` > 0: layered compositing): the
+    """Render with `_choose_backend`'s tiles (`layer_tolerance` > 0: layered compositing, its layers
+    set by `layer_anchor`): the
     compiled backends preprocess in one fused call, `fused(choice, tiles)`, where `fusable` (the
     camera needs no gradient, no precomputed covariance); otherwise the reference's PyTorch
     preprocessing, `unfused(tiles)`. backend="auto": a CUDA kernel that cannot launch on this card
@@ -148,9 +150,11 @@ def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, 
     global _cuda_failed
     if not layer_tolerance >= 0:
         raise ValueError(f"layer_tolerance: expected >= 0, got {layer_tolerance}")
+    if layer_anchor not in LAYER_ANCHORS:
+        raise ValueError(f"layer_anchor: expected one of {LAYER_ANCHORS}, got {layer_anchor!r}")
     choice, tiles = _choose_backend(backend, means, channels)
-    if layer_tolerance > 0:
-        tiles = functools.partial(tiles, layer_tolerance=layer_tolerance)
+    layers = {"layer_tolerance": layer_tolerance, "layer_anchor": layer_anchor} if layer_tolerance > 0 else {}
+    tiles = functools.partial(tiles, **layers)
     if choice == "torch" or not fusable:
         return unfused(tiles)
     if backend != "auto" or choice != "cuda":
@@ -165,7 +169,7 @@ def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, 
         warnings.warn(f"{exc}; backend='auto' continues with the host build (slow)")
         _cuda_failed = str(exc)
         host = _host_fallback(means.device)
-        return unfused(functools.partial(host, layer_tolerance=layer_tolerance) if layer_tolerance > 0 else host)
+        return unfused(functools.partial(host, **layers))
 
 
 def value_checks(check_inputs: Optional[bool]) -> bool:
@@ -262,6 +266,7 @@ def rasterize_surfels(
     backend: str = "auto",
     lowpass: str = "2dgs",
     layer_tolerance: float = 0.0,
+    layer_anchor: str = "nearest",
     check_inputs: Optional[bool] = None,
 ) -> SurfelRender:
     """Render 2D Gaussian surfels (2DGS) from one camera.
@@ -275,9 +280,12 @@ def rasterize_surfels(
     (Mip-Splatting's factor), so edge-on surfels do not dilate silhouettes, "none" = no filter (a
     surfel covers exactly its ray-splat footprint; sub-pixel surfels can fall between pixel centres).
     `layer_tolerance` > 0: the colour and alpha are composited with EWA surface splatting's fuzzy
-    z-buffer (`reference.composite.composite_layered`): surfels within a relative depth of
-    `layer_tolerance` of a pixel's nearest one are averaged, not blended in sort order (every
-    backend; 0 = 2DGS's front-to-back compositing).
+    z-buffer (`reference.composite.composite_layered`): the surfels of a pixel's layer are
+    averaged, not blended in sort order (every backend; 0 = 2DGS's front-to-back compositing).
+    `layer_anchor` "nearest": the layer is the surfels within a relative depth of `layer_tolerance`
+    behind the pixel's nearest one; "median": those within it of the pixel's median depth, in front
+    and behind, with the surfels in front of that composited in front of the layer (a transparent
+    surfel in front of the surface does not set where its layer starts).
     `check_inputs`: also check the values (finite, opacities in [0,1], positive scales and focal
     lengths, non-zero quaternions); None = only when SUGAR2D_DEBUG=1 (each check syncs a GPU).
     """
@@ -292,7 +300,7 @@ def rasterize_surfels(
     from . import compiled
 
     out = _render(
-        backend, means, channels, layer_tolerance, not (viewmat.requires_grad or K.requires_grad),
+        backend, means, channels, layer_tolerance, layer_anchor, not (viewmat.requires_grad or K.requires_grad),
         lambda tiles: reference.render_surfels(means, quats, scales, opacities, colors, sh_degree, viewmat, K, width,
                                                height, bg, near, far, tiles, lowpass),
         lambda choice, tiles: compiled.render_surfels(choice, means, quats, scales, opacities, colors, sh_degree,
@@ -319,6 +327,7 @@ def rasterize_gaussians(
     backend: str = "auto",
     antialiased: bool = False,
     layer_tolerance: float = 0.0,
+    layer_anchor: str = "nearest",
     check_inputs: Optional[bool] = None,
 ) -> GaussianRender:
     """Render 3D Gaussians (EWA splatting as 3DGS) from one camera.
@@ -327,7 +336,8 @@ def rasterize_gaussians(
     quats and scales are None). `eps2d` is the screen-space dilation in px² (3DGS: 0.3);
     `antialiased` scales each opacity by sqrt(det Σ / det(Σ + eps2d I)) (Mip-Splatting, gsplat's
     "antialiased" mode), so the dilation does not widen thin or sub-pixel Gaussians.
-    `layer_tolerance`, `check_inputs`: as `rasterize_surfels` (the depth is the Gaussian's centre depth).
+    `layer_tolerance`, `layer_anchor`, `check_inputs`: as `rasterize_surfels` (the depth is the
+    Gaussian's centre depth).
     """
     values = value_checks(check_inputs)
     channels = _check_splats(means, opacities, colors, sh_degree, values)
@@ -347,7 +357,7 @@ def rasterize_gaussians(
     from . import compiled
 
     out = _render(
-        backend, means, channels, layer_tolerance, covars is None and not (viewmat.requires_grad or K.requires_grad),
+        backend, means, channels, layer_tolerance, layer_anchor, covars is None and not (viewmat.requires_grad or K.requires_grad),
         lambda tiles: reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat,
                                                  K, width, height, bg, near, far, eps2d, tiles, antialiased),
         lambda choice, tiles: compiled.render_gaussians(choice, means, quats, scales, opacities, colors, sh_degree,

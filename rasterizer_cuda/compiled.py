@@ -48,11 +48,14 @@ class _RasterizeTiles(torch.autograd.Function):
     @staticmethod
     def forward(ctx, module, kind: int, tile_size: int, poison: bool, center: Tensor, opacities: Tensor,
                 pair_params: Tensor, feats: Tensor, box: Tensor, visible: Tensor, depth: Tensor, width: int,
-                height: int, near: float, far: float, layer_tolerance: float, screen_planes: Optional[Tensor]):
+                height: int, near: float, far: float, layer_tolerance: float, median_anchor: bool,
+                screen_planes: Optional[Tensor]):
         image, aux, last, median_pos, sorted_ids, ranges, on_screen, meta = module.rasterize_forward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), box.detach(), visible,
-            depth.detach().float(), kind, width, height, near, far, tile_size, poison, layer_tolerance)
-        ctx.module, ctx.kind, ctx.size, ctx.layer_tolerance = module, kind, (width, height, near, far), layer_tolerance
+            depth.detach().float(), kind, width, height, near, far, tile_size, poison, layer_tolerance,
+            median_anchor)
+        ctx.module, ctx.kind, ctx.size = module, kind, (width, height, near, far)
+        ctx.layers = (layer_tolerance, median_anchor)
         ctx.planes = screen_planes is not None
         ctx.box = None if center.is_cuda else box  # the host build's backward skips pairs outside the box, as its forward
         ctx.save_for_backward(center, opacities, pair_params, feats, image, aux, last, median_pos, sorted_ids, ranges, meta)
@@ -65,10 +68,10 @@ class _RasterizeTiles(torch.autograd.Function):
         width, height, near, far = ctx.size
         g_center, g_opacity, g_params, g_feats, g_planes = ctx.module.rasterize_backward(
             center.detach(), opacities.detach(), pair_params.detach(), feats.detach(), ctx.kind, width, height, near,
-            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), ctx.layer_tolerance,
+            far, image, aux, last, median_pos, sorted_ids, ranges, meta, grad_image.contiguous(), *ctx.layers,
             ctx.planes, *(() if ctx.box is None else (ctx.box,)))
         return (None, None, None, None, g_center, g_opacity, g_params, g_feats, None, None, None, None, None, None, None,
-                None, g_planes if ctx.planes else None)
+                None, None, g_planes if ctx.planes else None)
 
 
 def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[Tensor, Tensor]]:
@@ -79,12 +82,12 @@ def tile_rasterizer(backend: str, poison: bool = False) -> Callable[..., tuple[T
 
     def rasterize_tiles(center: Tensor, opacities: Tensor, pair_params: Tensor, feats: Tensor, box: Tensor,
                         visible: Tensor, depth: Tensor, kind: str, width: int, height: int, near: float,
-                        far: float, layer_tolerance: float = 0.0,
+                        far: float, layer_tolerance: float = 0.0, layer_anchor: str = "nearest",
                         screen_planes: Optional[Tensor] = None) -> tuple[Tensor, Tensor]:
         try:
             return _RasterizeTiles.apply(module, KINDS[kind], tile_size, poison, center, opacities, pair_params, feats,
                                          box.double(), visible, depth, width, height, float(near), float(far),
-                                         float(layer_tolerance), screen_planes)
+                                         float(layer_tolerance), layer_anchor == "median", screen_planes)
         except RuntimeError as exc:
             if backend == "cuda" and _is_launch_failure(exc):
                 raise launch_error(exc, center.device) from exc

@@ -104,6 +104,11 @@ def _gaussians_layered(inputs, viewmat, K, width, height, backend):
                                layer_tolerance=0.02)
 
 
+def _surfels_median_layered(inputs, viewmat, K, width, height, backend):
+    return rasterize_surfels(*inputs, viewmat, K, width, height, near=0.2, far=100.0, backend=backend,
+                             layer_tolerance=0.02, layer_anchor="median")
+
+
 @pytest.mark.parametrize("n,width,height,where", CASES)
 def test_cuda_surfels_match_reference(n, width, height, where):
     _compare(_surfels, SURFEL_OUTPUTS, n, width, height, where, seed=n % 97, tag="surfels")
@@ -122,6 +127,12 @@ def test_cuda_gaussians_match_reference(n, width, height, where):
 @pytest.mark.parametrize("n,width,height,where", CASES[:4])
 def test_cuda_layered_surfels_match_reference(n, width, height, where):
     _compare(_surfels_layered, SURFEL_OUTPUTS, n, width, height, where, seed=n % 83, tag="surfels layered")
+
+
+@pytest.mark.parametrize("n,width,height,where", CASES[:4])
+def test_cuda_median_layered_surfels_match_reference(n, width, height, where):
+    _compare(_surfels_median_layered, SURFEL_OUTPUTS, n, width, height, where, seed=n % 83,
+             tag="surfels median-layered")
 
 
 @pytest.mark.parametrize("n,width,height,where", CASES[:4])

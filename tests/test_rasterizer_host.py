@@ -38,12 +38,12 @@ def _cameras(dtype):
     return views
 
 
-def _render_surfels(scene, view, backend, sh=False, lowpass="2dgs", layer_tolerance=0.0):
+def _render_surfels(scene, view, backend, sh=False, lowpass="2dgs", layer_tolerance=0.0, layer_anchor="nearest"):
     means, quats, scales, opac, colors = scene
     viewmat, K, w, h = view
     return rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, near=0.2, far=100.0,
                              sh_degree=(1 if sh else None), backend=backend, lowpass=lowpass,
-                             layer_tolerance=layer_tolerance)
+                             layer_tolerance=layer_tolerance, layer_anchor=layer_anchor)
 
 
 def _leaves(scene):
@@ -128,14 +128,16 @@ def test_host_gaussians_equal_reference_float64(view_index):
 # cloud's splats (depth 1.5..3) into a pixel's front layer
 @pytest.mark.parametrize("view_index", [0, 1, 2])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_host_layered_surfels_equal_reference_float64(seed, view_index):
-    render = lambda *a: _render_surfels(*a, layer_tolerance=0.05)  # noqa: E731
+@pytest.mark.parametrize("anchor", ["nearest", "median"])
+def test_host_layered_surfels_equal_reference_float64(anchor, seed, view_index):
+    render = lambda *a: _render_surfels(*a, layer_tolerance=0.05, layer_anchor=anchor)  # noqa: E731
     _compare(random_scene(300, seed), _cameras(torch.float64)[view_index], render, SURFEL_OUTPUTS, torch.float64,
              1e-10, 1e-8)
 
 
-def test_host_layered_surfels_float32_within_kernel_tolerance():
-    render = lambda *a: _render_surfels(*a, lowpass="coverage", layer_tolerance=0.02)  # noqa: E731
+@pytest.mark.parametrize("anchor", ["nearest", "median"])
+def test_host_layered_surfels_float32_within_kernel_tolerance(anchor):
+    render = lambda *a: _render_surfels(*a, lowpass="coverage", layer_tolerance=0.02, layer_anchor=anchor)  # noqa: E731
     _compare(random_scene(2000, 3, dtype=torch.float32), _cameras(torch.float32)[0], render, SURFEL_OUTPUTS,
              torch.float32, 1e-4, 1e-3)
 
@@ -148,12 +150,16 @@ def test_host_layered_gaussians_equal_reference_float64(view_index):
 
 
 def test_host_layered_differs_from_sort_order():
-    # guards the comparisons above against a layered path that silently falls back to sort order
+    # guards the comparisons above against a layered path that silently falls back to sort order, or a
+    # median anchor that silently falls back to the nearest hit
     scene, view = random_scene(300, 0), _cameras(torch.float64)[0]
     layered, ordered = _render_surfels(scene, view, "host", layer_tolerance=0.05), _render_surfels(scene, view, "host")
+    median = _render_surfels(scene, view, "host", layer_tolerance=0.05, layer_anchor="median")
     assert (layered.rgb - ordered.rgb).abs().max() > 1e-3
-    assert torch.equal(layered.depth_median, ordered.depth_median)
-    assert torch.equal(layered.distortion, ordered.distortion)
+    assert (median.rgb - layered.rgb).abs().max() > 1e-3
+    for out in (layered, median):
+        assert torch.equal(out.depth_median, ordered.depth_median)
+        assert torch.equal(out.distortion, ordered.distortion)
 
 
 def test_host_writes_every_pixel_and_is_deterministic():

@@ -6,6 +6,7 @@ from __future__ import annotations
 import functools
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -549,16 +550,20 @@ def test_bad_input_other_arguments():
         normal_from_depth(torch.zeros(0, 4, 1), g["viewmat"], g["K"])
 
 
-def _two_coplanar(z_first: float, z_second: float, tolerance: float):
+def _two_coplanar(z_first: float, z_second: float, tolerance: float, front: tuple = (), anchor: str = "nearest"):
     """Two fronto-parallel surfels overlapping at the image centre, red (opacity 0.6) at depth
-    z_first and blue (opacity 0.5) at z_second, both 0.4 wide."""
+    z_first and blue (opacity 0.5) at z_second, both 0.4 wide; `front` = (depth, opacity) adds a
+    green one, as wide, in front of them."""
     viewmat, K, w, h = camera(f=40.0, w=24, h=20)
-    means = torch.tensor([[0.0, 0.0, z_first], [0.0, 0.0, z_second]], dtype=torch.float64)
-    quats = torch.tensor([[1.0, 0, 0, 0], [1.0, 0, 0, 0]], dtype=torch.float64)
-    colors = torch.tensor([[1.0, 0, 0], [0, 0, 1.0]], dtype=torch.float64)
-    return rasterize_surfels(means, quats, torch.full((2, 2), 0.4, dtype=torch.float64),
-                             torch.tensor([0.6, 0.5], dtype=torch.float64), colors, viewmat, K, w, h,
-                             layer_tolerance=tolerance)
+    depths, opacities, colours = [z_first, z_second], [0.6, 0.5], [[1.0, 0, 0], [0, 0, 1.0]]
+    if front:
+        depths, opacities, colours = depths + [front[0]], opacities + [front[1]], colours + [[0, 1.0, 0]]
+    n = len(depths)
+    means = torch.tensor([[0.0, 0.0, z] for z in depths], dtype=torch.float64)
+    quats = torch.tensor([[1.0, 0, 0, 0]] * n, dtype=torch.float64)
+    return rasterize_surfels(means, quats, torch.full((n, 2), 0.4, dtype=torch.float64),
+                             torch.tensor(opacities, dtype=torch.float64), torch.tensor(colours, dtype=torch.float64),
+                             viewmat, K, w, h, layer_tolerance=tolerance, layer_anchor=anchor)
 
 
 def test_layered_compositing_averages_one_surface_independently_of_sort_order():
@@ -586,6 +591,48 @@ def test_layered_compositing_puts_a_farther_surface_behind_the_layer():
     assert torch.equal(layered.depth_median, ordered.depth_median)
 
 
+def _gauss(z: float) -> float:
+    """The coplanar surfels' Gaussian at the test pixel, 0.5 px off their centre (0.4 wide, f = 40)."""
+    return math.exp(-((0.5 * z / 40 / 0.4) ** 2 * 2) / 2)
+
+
+def test_median_anchored_layer_is_not_set_by_a_transparent_splat_in_front():
+    row, col = 10, 12
+    a_red, a_blue, a_green = 0.6 * _gauss(2.0), 0.5 * _gauss(2.001), 0.05 * _gauss(1.8)
+    # the nearest hit anchors the layer at the transparent green splat: the surface behind it, 10% deeper,
+    # is blended in sort order (red over blue)
+    nearest = _two_coplanar(2.0, 2.001, 0.01, front=(1.8, 0.05))
+    ordered = a_green * np.array([0, 1, 0]) + (1 - a_green) * (a_red * np.array([1, 0, 0]) +
+                                                               (1 - a_red) * a_blue * np.array([0, 0, 1]))
+    assert nearest.rgb[row, col].tolist() == pytest.approx(ordered.tolist(), rel=1e-9)
+    # anchored at the median (the red surfel), the surface is one layer, the green splat composited in front
+    for z_red, z_blue in ((2.0, 2.001), (2.001, 2.0)):
+        r = _two_coplanar(z_red, z_blue, 0.01, front=(1.8, 0.05), anchor="median")
+        a_red, a_blue = 0.6 * _gauss(z_red), 0.5 * _gauss(z_blue)
+        opacity = 1 - (1 - a_red) * (1 - a_blue)
+        layer = opacity * (a_red * np.array([1, 0, 0]) + a_blue * np.array([0, 0, 1])) / (a_red + a_blue)
+        assert r.rgb[row, col].tolist() == pytest.approx((a_green * np.array([0, 1, 0]) + (1 - a_green) * layer).tolist(),
+                                                         rel=1e-9)
+        assert r.alpha[row, col, 0].item() == pytest.approx(a_green + (1 - a_green) * opacity, rel=1e-12)
+        z_mean = (a_red * z_red + a_blue * z_blue) / (a_red + a_blue)
+        depth = (a_green * 1.8 + (1 - a_green) * opacity * z_mean) / (a_green + (1 - a_green) * opacity)
+        assert r.depth_expected[row, col, 0].item() == pytest.approx(depth, rel=1e-12)
+        assert torch.equal(r.depth_median, _two_coplanar(z_red, z_blue, 0.0, front=(1.8, 0.05)).depth_median)
+
+
+def test_median_anchored_layer_keeps_an_occluder_in_front():
+    # a half-transparent green surface far in front: the median is the surface behind it (T stays above
+    # 0.5 after green), and green is composited in front of that layer, not averaged into it
+    row, col = 10, 12
+    r = _two_coplanar(2.0, 2.001, 0.01, front=(1.0, 0.4), anchor="median")
+    a_red, a_blue, a_green = 0.6 * _gauss(2.0), 0.5 * _gauss(2.001), 0.4 * _gauss(1.0)
+    opacity = 1 - (1 - a_red) * (1 - a_blue)
+    layer = opacity * (a_red * np.array([1, 0, 0]) + a_blue * np.array([0, 0, 1])) / (a_red + a_blue)
+    assert r.rgb[row, col].tolist() == pytest.approx((a_green * np.array([0, 1, 0]) + (1 - a_green) * layer).tolist(),
+                                                     rel=1e-9)
+    assert r.depth_median[row, col, 0].item() == pytest.approx(2.0, rel=1e-12)
+
+
 def test_gradcheck_layered_compositing():
     viewmat, K, w, h = camera(f=30.0, w=10, h=9)
     means, quats, scales, opac, colors = random_scene(4, 7, spread=0.3)
@@ -595,11 +642,12 @@ def test_gradcheck_layered_compositing():
     quats = torch.tensor([[1.0, 0, 0, 0]], dtype=means.dtype).repeat(4, 1)
     inputs = tuple(t.clone().requires_grad_() for t in (means, quats, scales + 0.1, opac, colors))
 
-    def fn(m, q, s, o, c):
-        r = rasterize_surfels(m, q, s, o, c, viewmat, K, w, h, near=0.2, layer_tolerance=0.05)
-        return r.rgb, r.alpha, r.depth_expected
+    for anchor in ("nearest", "median"):
+        def fn(m, q, s, o, c):
+            r = rasterize_surfels(m, q, s, o, c, viewmat, K, w, h, near=0.2, layer_tolerance=0.05, layer_anchor=anchor)
+            return r.rgb, r.alpha, r.depth_expected
 
-    assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
+        assert torch.autograd.gradcheck(fn, inputs, eps=1e-6, atol=1e-6, rtol=1e-4)
     g = lambda m, o, c: rasterize_gaussians(m, quats, torch.cat([scales, scales[:, :1] * 0.1], 1), o, c, viewmat, K, w,
                                             h, layer_tolerance=0.05).rgb
     assert torch.autograd.gradcheck(g, (inputs[0], inputs[3], inputs[4]), eps=1e-6, atol=1e-6, rtol=1e-4)
@@ -610,6 +658,8 @@ def test_layered_compositing_backend_choice():
     viewmat, K, w, h = camera()
     with pytest.raises(ValueError, match="layer_tolerance: expected >= 0"):
         rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=-0.1)
+    with pytest.raises(ValueError, match="layer_anchor: expected one of"):
+        rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, layer_tolerance=0.1, layer_anchor="mean")
     with pytest.raises(ValueError, match="backend='cuda'"):
         rasterizer_cuda.rasterize_surfels(means, quats, scales, opac, colors, viewmat, K, w, h, backend="cuda",
                                           layer_tolerance=0.01)

@@ -207,17 +207,17 @@ def test_layer_tolerance_px_is_relative_to_the_focal_length(monkeypatch):
     real = stage1_model.rasterize_surfels
 
     def spy(*args, **kwargs):
-        seen.append(kwargs["layer_tolerance"])
+        seen.append((kwargs["layer_tolerance"], kwargs["layer_anchor"]))
         return real(*args, **kwargs)
 
     monkeypatch.setattr(stage1_model, "rasterize_surfels", spy)
     cameras = _cameras()[0:1]
-    for px in (0.0, 3.0):
-        model = _model(layer_tolerance_px=px)
+    for px, anchor in ((0.0, "nearest"), (3.0, "nearest"), (3.0, "median")):
+        model = _model(layer_tolerance_px=px, layer_anchor=anchor)
         model.eval()
         model.get_outputs_for_camera(cameras)
     fx = float(cameras.fx.reshape(-1)[0])
-    assert seen == [0.0, pytest.approx(3.0 / fx)]
+    assert seen == [(0.0, "nearest"), (pytest.approx(3.0 / fx), "nearest"), (pytest.approx(3.0 / fx), "median")]
 
 
 def test_dbscan_runs_unless_masks_composite_a_random_background():

@@ -296,29 +296,29 @@ __device__ void stream_list(SplatBatch<Q, B>& b, const int32_t* __restrict__ sor
 }
 
 // composite.composite_layered over one tile's list [start, end), streamed twice: pass 1 the
-// nearest hit depth, pass 2 the sort-order state (median and distortion only: the layers replace
-// its features, A and D) and the layers. Returns the front limit. Every thread of the block must call it.
+// nearest hit depth and the sort-order state (median and distortion only: the layers replace its
+// features, A and D), from which `layer_band` sets the pixel's layer; pass 2 the layers. Returns
+// the layer. Every thread of the block must call it.
 template <Kind K, int CAP, int Q, int B>
-__device__ float layered_pass(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int end,
-                              const float* __restrict__ center, const float* __restrict__ opacity,
-                              const float* __restrict__ params, const float* __restrict__ feats, int nf, float pix_x,
-                              float pix_y, float near, float far, float front_scale, bool inside,
-                              PixelState<float, 0>& s, LayerState<float, CAP>& l) {
+__device__ LayerBand<float> layered_pass(SplatBatch<Q, B>& b, const int32_t* __restrict__ sorted, int start, int end,
+                                         const float* __restrict__ center, const float* __restrict__ opacity,
+                                         const float* __restrict__ params, const float* __restrict__ feats, int nf,
+                                         float pix_x, float pix_y, float near, float far, LayerSpec<float> spec,
+                                         bool inside, PixelState<float, 0>& s, LayerState<float, CAP>& l) {
     float nearest = INFINITY;
-    stream_list(b, sorted, start, end, center, opacity, params, [&](int j, int) {
+    pixel_init(s, !inside);
+    stream_list(b, sorted, start, end, center, opacity, params, [&](int j, int pos) {
         const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
         nearest_step(nearest, p.alpha, p.z);
+        if (!s.done) composite_step(s, p.alpha, p.z, feats + int64_t(nf) * b.id[j], nf, pos, near, far);
     });
-    const float limit = nearest * front_scale;
-    pixel_init(s, !inside);
+    const LayerBand<float> band = layer_band(spec, nearest, s);
     layer_init(l);
     stream_list(b, sorted, start, end, center, opacity, params, [&](int j, int pos) {
         const SlotPair<K, Q, B> p(b, j, pix_x, pix_y, near);
-        const float* f = feats + int64_t(nf) * b.id[j];
-        if (!s.done) composite_step(s, p.alpha, p.z, f, nf, pos, near, far);
-        layer_step(l, p.alpha, p.z, f, nf, limit, pos);
+        layer_step(l, p.alpha, p.z, feats + int64_t(nf) * b.id[j], nf, band, pos);
     });
-    return limit;
+    return band;
 }
 
 // composite.composite_layered over one tile (no early stop: a front-layer splat may come anywhere
@@ -328,7 +328,7 @@ __global__ void __launch_bounds__(BLOCK)
 forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                        const float* __restrict__ center, const float* __restrict__ opacity,
                        const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
-                       int height, float near, float far, float front_scale, float* __restrict__ image,
+                       int height, float near, float far, LayerSpec<float> spec, float* __restrict__ image,
                        float* __restrict__ aux, int32_t* __restrict__ last, int32_t* __restrict__ median_pos) {
     constexpr int Q = params_of<K>(), B = batch_of<K>();
     __shared__ SplatBatch<Q, B> b;
@@ -336,7 +336,7 @@ forward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __rest
     PixelState<float, 0> s;
     LayerState<float, CAP> l;
     layered_pass<K, CAP>(b, sorted, ranges[2 * tile], ranges[2 * tile + 1], center, opacity, params, feats, nf,
-                         float(x) + 0.5f, float(y) + 0.5f, near, far, front_scale, inside, s, l);
+                         float(x) + 0.5f, float(y) + 0.5f, near, far, spec, inside, s, l);
     if (!inside) return;
     const int64_t pix = int64_t(y) * width + x;
     pixel_write(s, nf, image + pix * (nf + 4), aux + AUX_CHANNELS * pix);
@@ -353,7 +353,7 @@ __global__ void __launch_bounds__(BLOCK)
 backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __restrict__ ranges, int tiles_x,
                         const float* __restrict__ center, const float* __restrict__ opacity,
                         const float* __restrict__ params, const float* __restrict__ feats, int nf, int width,
-                        int height, float near, float far, float front_scale, const float* __restrict__ grad_image,
+                        int height, float near, float far, LayerSpec<float> spec, const float* __restrict__ grad_image,
                         float* __restrict__ g_center, float* __restrict__ g_opacity, float* __restrict__ g_params,
                         float* __restrict__ g_feats, float* __restrict__ g_planes) {
     constexpr int Q = params_of<K>(), B = batch_of<K>();
@@ -363,8 +363,8 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
     const float pix_x = float(x) + 0.5f, pix_y = float(y) + 0.5f;
     PixelState<float, 0> s;
     LayerState<float, CAP> l;
-    const float limit = layered_pass<K, CAP>(b, sorted, start, end, center, opacity, params, feats, nf, pix_x, pix_y,
-                                             near, far, front_scale, inside, s, l);
+    const LayerBand<float> band = layered_pass<K, CAP>(b, sorted, start, end, center, opacity, params, feats, nf, pix_x, pix_y,
+                                             near, far, spec, inside, s, l);
     const float* grad = inside ? grad_image + (int64_t(y) * width + x) * (nf + 4) : nullptr;
     LayerGrad<float, CAP> lg;
     layer_grad_init(lg, l, grad, nf);
@@ -373,7 +373,7 @@ backward_layered_kernel(const int32_t* __restrict__ sorted, const int32_t* __res
     backward_list<K, CAP>(b, sorted, start, end, end - 1, inside, pix_x, pix_y, near, center, opacity, params, feats,
                           nf, g_center, g_opacity, g_params, g_feats, g_planes,
                           [&](const float* f, int k, float alpha, float z, float& g_alpha, float& g_z, float* gf) {
-                              bool contributes = layer_step_vjp(lg, alpha, z, f, nf, limit, k, g_alpha, g_z, gf);
+                              bool contributes = layer_step_vjp(lg, alpha, z, f, nf, band, k, g_alpha, g_z, gf);
                               if (k <= s.last) {
                                   float ga, gz;
                                   composite_step_vjp(g, alpha, z, f, nf, k, near, far, ga, gz,
@@ -476,7 +476,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
                                              torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
                                              torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
                                              double near, double far, int64_t tile_size, bool poison,
-                                             double layer_tolerance) {
+                                             double layer_tolerance, bool median_anchor) {
     check_inputs(center, opacity, params, feats, kind);
     TORCH_CHECK(layer_tolerance >= 0, "rasterizer_cuda: layer_tolerance must be >= 0");
     TORCH_CHECK(tile_size == TILE_SIZE, "rasterizer_cuda: the CUDA kernels use ", TILE_SIZE, "x", TILE_SIZE, " tiles");
@@ -555,7 +555,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         launch<<<int(n_tiles), BLOCK, 0, stream>>>(
             sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
-            float(near), float(far), float(1.0 + layer_tolerance), image.data_ptr<float>(), aux.data_ptr<float>(),
+            float(near), float(far), LayerSpec<float>{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor}, image.data_ptr<float>(), aux.data_ptr<float>(),
             last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
     } else {
         auto launch = R2D_PICK(forward_kernel, kind, nf);
@@ -575,7 +575,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
-                                              double layer_tolerance, bool planes) {
+                                              double layer_tolerance, bool median_anchor, bool planes) {
     check_inputs(center, opacity, params, feats, kind);
     const int64_t n_in = params.size(0), channels = feats.size(1) + 4;
     check_tensor(opacity, center, "opacities", torch::kFloat32, {n_in});
@@ -617,7 +617,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
         launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
             sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
-            float(near), float(far), float(1.0 + layer_tolerance), grad_image.data_ptr<float>(),
+            float(near), float(far), LayerSpec<float>{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor}, grad_image.data_ptr<float>(),
             g_center.data_ptr<float>(), g_opacity.data_ptr<float>(), g_params.data_ptr<float>(),
             g_feats.data_ptr<float>(), g_planes_ptr);
         R2D_LAUNCH_CHECK();

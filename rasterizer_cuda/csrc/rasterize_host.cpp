@@ -234,23 +234,19 @@ void backward_tiles(const int32_t* sorted, const int32_t* ranges, int tiles_x, i
 }
 
 // composite.composite_layered over one tile's list [begin, end): pass 1 finds each pixel's nearest
-// hit depth (its front limit, returned in `limit`), pass 2 runs the sort-order state (median and
-// distortion only: the layers replace its features, A and D) and the layers.
+// hit depth and runs the sort-order state (median and distortion only: the layers replace its
+// features, A and D), from which `layer_band` sets the pixel's layer (returned in `bands`); pass 2
+// runs the layers.
 template <Kind K, typename T>
 void layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const double* box, const Tile& tile, int width,
                   int height, const T* center, const T* opacity, const T* params, int q, const T* feats, int nf,
-                  T near, T far, T front_scale, std::vector<T>& limit, std::vector<PixelState<T, 0>>& state,
-                  std::vector<LayerState<T, MAX_FEATURES>>& layers) {
-    limit.assign(size_t(tile.ts) * tile.ts, std::numeric_limits<T>::infinity());
-    for (int32_t pos = begin; pos < end; ++pos)
-        for_box_pixels(box, sorted[pos], tile, width, height, [&](int k, int x, int y) {
-            const Pair<T> p = eval_pair<K>(center, opacity, params, q, sorted[pos], T(x) + T(0.5), T(y) + T(0.5), near);
-            nearest_step(limit[k], p.alpha, p.z);
-        });
-    for (T& l : limit) l *= front_scale;
-    state.resize(limit.size());
-    layers.resize(limit.size());
-    for (size_t k = 0; k < limit.size(); ++k) {
+                  T near, T far, const LayerSpec<T>& spec, std::vector<LayerBand<T>>& bands,
+                  std::vector<PixelState<T, 0>>& state, std::vector<LayerState<T, MAX_FEATURES>>& layers) {
+    const size_t pixels = size_t(tile.ts) * tile.ts;
+    std::vector<T> nearest(pixels, std::numeric_limits<T>::infinity());
+    state.resize(pixels);
+    layers.resize(pixels);
+    for (size_t k = 0; k < pixels; ++k) {
         pixel_init(state[k], false);
         layer_init(layers[k]);
     }
@@ -258,25 +254,34 @@ void layered_pass(const int32_t* sorted, int32_t begin, int32_t end, const doubl
         const int32_t i = sorted[pos];
         for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
             const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+            nearest_step(nearest[k], p.alpha, p.z);
             if (!state[k].done) composite_step(state[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, pos, near, far);
-            layer_step(layers[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, limit[k], pos);
+        });
+    }
+    bands.resize(pixels);
+    for (size_t k = 0; k < pixels; ++k) bands[k] = layer_band(spec, nearest[k], state[k]);
+    for (int32_t pos = begin; pos < end; ++pos) {
+        const int32_t i = sorted[pos];
+        for_box_pixels(box, i, tile, width, height, [&](int k, int x, int y) {
+            const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
+            layer_step(layers[k], p.alpha, p.z, feats + int64_t(nf) * i, nf, bands[k], pos);
         });
     }
 }
 
 template <Kind K, typename T>
 void forward_tiles_layered(const Bins& bins, const double* box, const T* center, const T* opacity, const T* params,
-                           int q, const T* feats, int nf, int width, int height, T near, T far, T front_scale,
-                           T* image, T* aux, int32_t* last, int32_t* median_pos) {
+                           int q, const T* feats, int nf, int width, int height, T near, T far,
+                           LayerSpec<T> spec, T* image, T* aux, int32_t* last, int32_t* median_pos) {
     const int32_t* sorted = bins.sorted_ids.data_ptr<int32_t>();
     const int32_t* ranges = bins.ranges.data_ptr<int32_t>();
     const int out_c = nf + 4;
     for_each_tile(bins.tiles_x, bins.tiles_y, bins.tile_size, width, height, [&](const Tile& tile) {
-        std::vector<T> limit;
+        std::vector<LayerBand<T>> bands;
         std::vector<PixelState<T, 0>> state;
         std::vector<LayerState<T, MAX_FEATURES>> layers;
         layered_pass<K>(sorted, ranges[2 * tile.index], ranges[2 * tile.index + 1], box, tile, width, height, center,
-                        opacity, params, q, feats, nf, near, far, front_scale, limit, state, layers);
+                        opacity, params, q, feats, nf, near, far, spec, bands, state, layers);
         for_tile_pixels(tile, width, [&](int k, int64_t pix) {
             pixel_write(state[k], nf, image + pix * out_c, aux + pix * AUX_CHANNELS);
             layer_write(layers[k], nf, image + pix * out_c);
@@ -292,19 +297,19 @@ void forward_tiles_layered(const Bins& bins, const double* box, const T* center,
 template <Kind K, typename T>
 void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int tiles_x, int tiles_y, int ts, int64_t n,
                             const double* box, const T* center, const T* opacity, const T* params, int q,
-                            const T* feats, int nf, int width, int height, T near, T far, T front_scale,
+                            const T* feats, int nf, int width, int height, T near, T far, LayerSpec<T> spec,
                             const T* grad_image, T* g_center, T* g_opacity, T* g_params, T* g_feats, T* g_planes) {
     const int out_c = nf + 4;
     GradBuffers<T> grads(n, q, nf, g_planes != nullptr);
     for_each_tile(tiles_x, tiles_y, ts, width, height, [&](const Tile& tile) {
         const int32_t begin = ranges[2 * tile.index], end = ranges[2 * tile.index + 1];
-        std::vector<T> limit;
+        std::vector<LayerBand<T>> bands;
         std::vector<PixelState<T, 0>> state;
         std::vector<LayerState<T, MAX_FEATURES>> layers;
         layered_pass<K>(sorted, begin, end, box, tile, width, height, center, opacity, params, q, feats, nf, near,
-                        far, front_scale, limit, state, layers);
-        std::vector<LayerGrad<T, MAX_FEATURES>> layer_grads(limit.size());
-        std::vector<PixelGrad<T, 0>> sort_grads(limit.size());
+                        far, spec, bands, state, layers);
+        std::vector<LayerGrad<T, MAX_FEATURES>> layer_grads(bands.size());
+        std::vector<PixelGrad<T, 0>> sort_grads(bands.size());
         for_tile_pixels(tile, width, [&](int k, int64_t pix) {
             const T* grad = grad_image + pix * out_c;
             layer_grad_init(layer_grads[k], layers[k], grad, nf);
@@ -317,7 +322,7 @@ void backward_tiles_layered(const int32_t* sorted, const int32_t* ranges, int ti
                 const Pair<T> p = eval_pair<K>(center, opacity, params, q, i, T(x) + T(0.5), T(y) + T(0.5), near);
                 if (p.alpha <= T(0)) return;
                 T g_alpha, g_z, g_f[MAX_FEATURES];
-                bool contributes = layer_step_vjp(layer_grads[k], p.alpha, p.z, fi, nf, limit[k], pos, g_alpha, g_z, g_f);
+                bool contributes = layer_step_vjp(layer_grads[k], p.alpha, p.z, fi, nf, bands[k], pos, g_alpha, g_z, g_f);
                 if (pos <= state[k].last) {
                     T ga, gz;
                     composite_step_vjp(sort_grads[k], p.alpha, p.z, fi, nf, pos, near, far, ga, gz,
@@ -350,7 +355,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
                                              torch::Tensor feats, torch::Tensor box, torch::Tensor visible,
                                              torch::Tensor depth, int64_t kind, int64_t width, int64_t height,
                                              double near, double far, int64_t tile_size, bool poison,
-                                             double layer_tolerance) {
+                                             double layer_tolerance, bool median_anchor) {
     check_inputs(center, opacity, params, feats, int(kind));
     TORCH_CHECK(tile_size > 0, "rasterizer_cuda host: tile_size must be positive");
     TORCH_CHECK(layer_tolerance >= 0, "rasterizer_cuda host: layer_tolerance must be >= 0");
@@ -376,7 +381,7 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         if (layer_tolerance > 0) {
             auto fn = kind == 0 ? forward_tiles_layered<Kind::Surfel, T> : forward_tiles_layered<Kind::Gaussian, T>;
             fn(bins, box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
-               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), LayerSpec<T>{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor},
                image.data_ptr<T>(), aux.data_ptr<T>(), last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
             return;
         }
@@ -394,7 +399,8 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
                                               double near, double far, torch::Tensor image, torch::Tensor aux,
                                               torch::Tensor last, torch::Tensor median_pos, torch::Tensor sorted_ids,
                                               torch::Tensor ranges, torch::Tensor meta, torch::Tensor grad_image,
-                                              double layer_tolerance, bool planes, torch::Tensor box) {
+                                              double layer_tolerance, bool median_anchor, bool planes,
+                                              torch::Tensor box) {
     check_inputs(center, opacity, params, feats, int(kind));
     TORCH_CHECK(!planes || kind == 0, "rasterizer_cuda host: screen planes are for surfels");
     center = center.contiguous();
@@ -418,7 +424,7 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
             auto fn = kind == 0 ? backward_tiles_layered<Kind::Surfel, T> : backward_tiles_layered<Kind::Gaussian, T>;
             fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
                center.size(0), box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
-               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), T(1.0 + layer_tolerance),
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), LayerSpec<T>{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor},
                grad_image.data_ptr<T>(), g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(),
                g_feats.data_ptr<T>(), planes ? g_planes.data_ptr<T>() : nullptr);
             return;

@@ -371,18 +371,41 @@ R2D_HD void composite_step_vjp(PixelGrad<T, CAP>& g, T alpha, T z, const T* f, i
 }
 
 
-// composite.front_layer, pass 1 of the layered compositing: the pixel's nearest hit depth.
+// composite.layer_masks, pass 1 of the layered compositing: the pixel's nearest hit depth (beside the
+// sort-order state, whose median splat is the other anchor).
 template <typename T> R2D_HD void nearest_step(T& nearest, T alpha, T z) {
     if (alpha > T(0) && z < nearest) nearest = z;
 }
 
-// composite.front_layer: a hit splat is in the front layer when z <= limit = nearest * (1 + tolerance)
-// (`front_scale` = 1 + tolerance, rounded to T as the reference's scalar).
-template <typename T> R2D_HD bool in_front(T alpha, T z, T limit) { return alpha > T(0) && z <= limit; }
+// The layered compositing's settings (composite.layer_masks): a pixel's layer is the hit splats with
+// lo <= z <= hi around its anchor, hi = anchor * front_scale (1 + tolerance, rounded to T as the
+// reference's scalar). `median` = false: the anchor is the nearest hit and lo = 0 (every hit in front
+// of hi); true: the anchor is the sort-order median splat's depth and lo = anchor * pre_scale
+// (1 - tolerance), the hits in front of lo are composited in sort order in front of the layer.
+template <typename T> struct LayerSpec {
+    T front_scale;
+    T pre_scale;
+    bool median;
+};
+template <typename T> struct LayerBand {
+    T lo, hi;
+};
 
-// composite.composite_layered, one pixel: the front layer's alpha-weighted sums and the back
-// layer's front-to-back compositing (pass 2, beside `composite_step`'s state for median and distortion).
+template <typename T, int CAP>
+R2D_HD LayerBand<T> layer_band(const LayerSpec<T>& spec, T nearest, const PixelState<T, CAP>& s) {
+    if (!spec.median || s.last < 0) return {T(0), nearest * spec.front_scale};
+    return {s.median * spec.pre_scale, s.median * spec.front_scale};
+}
+
+// composite.composite_layered, one pixel: the sort-order compositing of the splats in front of the
+// layer, the layer's alpha-weighted sums and the back's front-to-back compositing (pass 2, beside
+// `composite_step`'s state for median and distortion).
 template <typename T, int CAP> struct LayerState {
+    T pre_transmittance;            // T of the splats in front of the layer before their next one
+    T pre_feat[slots<CAP>()];       // sum_pre w f
+    T pre_acc, pre_depth;           // sum_pre w, sum_pre w z
+    int32_t pre_last;               // list position of the last composited splat in front, -1 = none
+    bool pre_done;                  // those in front stopped at TRANSMITTANCE_THRESHOLD
     T front_sum;                    // S = sum_front alpha
     T front_feat[slots<CAP>()];     // sum_front alpha f
     T front_depth;                  // sum_front alpha z
@@ -395,18 +418,44 @@ template <typename T, int CAP> struct LayerState {
 };
 
 template <typename T, int CAP> R2D_HD void layer_init(LayerState<T, CAP>& l) {
-    l.front_sum = l.front_depth = l.back_acc = l.back_depth = T(0);
+    l.pre_acc = l.pre_depth = l.front_sum = l.front_depth = l.back_acc = l.back_depth = T(0);
 #pragma unroll
-    for (int k = 0; k < slots<CAP>(); ++k) l.front_feat[k] = l.back_feat[k] = T(0);
-    l.front_clear = l.back_transmittance = T(1);
-    l.back_last = -1;
-    l.back_done = false;
+    for (int k = 0; k < slots<CAP>(); ++k) l.pre_feat[k] = l.front_feat[k] = l.back_feat[k] = T(0);
+    l.pre_transmittance = l.front_clear = l.back_transmittance = T(1);
+    l.pre_last = l.back_last = -1;
+    l.pre_done = l.back_done = false;
+}
+
+// One splat of a front-to-back compositing (the splats in front of the layer, or behind it).
+template <typename T, int CAP>
+R2D_HD void ordered_step(T& transmittance, T* feat, T& acc, T& depth, int32_t& last, bool& done, T alpha, T z,
+                         const T* f, int nf, int32_t pos) {
+    if (done) return;
+    const T next = transmittance * (T(1) - alpha);
+    if (next < T(TRANSMITTANCE_THRESHOLD)) {
+        done = true;
+        return;
+    }
+    const T w = alpha * transmittance;
+#pragma unroll
+    for (int k = 0; k < CAP; ++k)
+        if (k < nf) feat[k] += w * f[k];
+    acc += w;
+    depth += w * z;
+    transmittance = next;
+    last = pos;
 }
 
 template <typename T, int CAP>
-R2D_HD void layer_step(LayerState<T, CAP>& l, T alpha, T z, const T* f, int nf, T limit, int32_t pos) {
+R2D_HD void layer_step(LayerState<T, CAP>& l, T alpha, T z, const T* f, int nf, const LayerBand<T>& band,
+                       int32_t pos) {
     if (alpha <= T(0)) return;
-    if (in_front(alpha, z, limit)) {
+    if (z < band.lo) {
+        ordered_step<T, CAP>(l.pre_transmittance, l.pre_feat, l.pre_acc, l.pre_depth, l.pre_last, l.pre_done, alpha,
+                             z, f, nf, pos);
+        return;
+    }
+    if (z <= band.hi) {
         l.front_sum += alpha;
 #pragma unroll
         for (int k = 0; k < CAP; ++k)
@@ -415,58 +464,56 @@ R2D_HD void layer_step(LayerState<T, CAP>& l, T alpha, T z, const T* f, int nf, 
         l.front_clear *= T(1) - alpha;
         return;
     }
-    if (l.back_done) return;
-    const T next = l.back_transmittance * (T(1) - alpha);
-    if (next < T(TRANSMITTANCE_THRESHOLD)) {
-        l.back_done = true;
-        return;
-    }
-    const T w = alpha * l.back_transmittance;
-#pragma unroll
-    for (int k = 0; k < CAP; ++k)
-        if (k < nf) l.back_feat[k] += w * f[k];
-    l.back_acc += w;
-    l.back_depth += w * z;
-    l.back_transmittance = next;
-    l.back_last = pos;
+    ordered_step<T, CAP>(l.back_transmittance, l.back_feat, l.back_acc, l.back_depth, l.back_last, l.back_done, alpha,
+                         z, f, nf, pos);
 }
 
-// Overwrites the features, A and D of a `pixel_write` output with the layered ones.
+// Overwrites the features, A and D of a `pixel_write` output with the layered ones:
+// O = O_pre + T_pre (A_f O_f + (1 - A_f) O_back) for the features, A and D.
 template <typename T, int CAP> R2D_HD void layer_write(const LayerState<T, CAP>& l, int nf, T* out) {
     const T a_front = T(1) - l.front_clear;
     const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
+    const T rest = l.pre_transmittance;
 #pragma unroll
     for (int k = 0; k < CAP; ++k)
-        if (k < nf) out[k] = a_front * (l.front_feat[k] * inv) + l.front_clear * l.back_feat[k];
-    out[nf] = a_front + l.front_clear * l.back_acc;
-    out[nf + 1] = a_front * (l.front_depth * inv) + l.front_clear * l.back_depth;
+        if (k < nf) out[k] = l.pre_feat[k] + rest * (a_front * (l.front_feat[k] * inv) + l.front_clear * l.back_feat[k]);
+    out[nf] = l.pre_acc + rest * (a_front + l.front_clear * l.back_acc);
+    out[nf + 1] = l.pre_depth + rest * (a_front * (l.front_depth * inv) + l.front_clear * l.back_depth);
 }
 
 // The backward of the layered features, A and D of one pixel, from its `LayerState` and the output
-// gradients (gF, gA, gD). With A_f = 1 - clear, F_f = sum a f / S, D_f = sum a z / S:
-// dL/dA_f = gF·(F_f - F_b) + gA (1 - A_b) + gD (D_f - D_b); a front splat gets
-// dL/dalpha = dL/dA_f clear / (1 - alpha) + (A_f / S) (gF·(f - F_f) + gD (z - D_f)),
-// dL/df = (A_f / S) alpha gF, dL/dz = (A_f / S) alpha gD; a back splat gets `composite_step_vjp`'s
-// gradients of the back layer's weights with (gF, gA, gD) scaled by clear.
+// gradients g = (gF, gA, gD). With A_f = 1 - clear, F_f = sum a f / S, D_f = sum a z / S and the rest
+// R = A_f O_f + clear O_back (its features, A and D) seen through T_pre:
+// dL/dA_f = T_pre (gF·(F_f - F_b) + gA (1 - A_b) + gD (D_f - D_b)); a front splat gets
+// dL/dalpha = dL/dA_f clear / (1 - alpha) + T_pre (A_f / S) (gF·(f - F_f) + gD (z - D_f)),
+// dL/df = T_pre (A_f / S) alpha gF, dL/dz = T_pre (A_f / S) alpha gD; a back splat gets
+// `composite_step_vjp`'s gradients of the back layer's weights with g scaled by T_pre clear; a splat
+// in front of the layer gets them with g, and T_pre g·R behind its last splat.
 template <typename T, int CAP> struct LayerGrad {
     T g_feat[slots<CAP>()];  // gF
     T g_acc, g_depth;        // gA, gD
+    T rest;                  // T_pre, the scale of the layer's and the back's gradients
     T clear;                 // 1 - A_f
     T front_scale;           // A_f / S (0 without a front layer)
-    T g_front_opacity;       // dL/dA_f
+    T g_front_opacity;       // dL/dA_f / T_pre
     T g_feat_dot_front;      // gF·F_f
     T front_mean_depth;      // D_f
     T back_transmittance;    // T of the back layer after the splat being visited (its final T at the start)
     T behind;                // sum over the back splats after it of c w
     int32_t back_last;
+    T pre_transmittance;     // the same for the splats in front of the layer
+    T pre_behind;            // T_pre g·R + sum over the splats in front after it of c w
+    int32_t pre_last;
 };
 
 // `grad` [nf + 4]: the pixel's output gradients, nullptr = all zero (a thread outside the image).
 template <typename T, int CAP>
 R2D_HD void layer_grad_init(LayerGrad<T, CAP>& g, const LayerState<T, CAP>& l, const T* grad, int nf) {
     const T inv = l.front_sum > T(0) ? T(1) / l.front_sum : T(0);
+    const T a_front = T(1) - l.front_clear;
+    g.rest = l.pre_transmittance;
     g.clear = l.front_clear;
-    g.front_scale = (T(1) - l.front_clear) * inv;
+    g.front_scale = a_front * inv;
     g.g_acc = grad ? grad[nf] : T(0);
     g.g_depth = grad ? grad[nf + 1] : T(0);
     g.front_mean_depth = l.front_depth * inv;
@@ -485,49 +532,68 @@ R2D_HD void layer_grad_init(LayerGrad<T, CAP>& g, const LayerState<T, CAP>& l, c
     g.back_transmittance = l.back_transmittance;
     g.behind = T(0);
     g.back_last = l.back_last;
+    const T rest_dot = a_front * (dot_front + g.g_acc + g.g_depth * g.front_mean_depth) +
+                       l.front_clear * (dot_back + g.g_acc * l.back_acc + g.g_depth * l.back_depth);
+    g.pre_transmittance = l.pre_transmittance;
+    g.pre_behind = l.pre_transmittance * rest_dot;
+    g.pre_last = l.pre_last;
 }
 
-// dL/dalpha, dL/dz and dL/df (into g_f[CAP]) of the splat at `pos` through the layered features, A
-// and D; splats visited back to front (the back layer's running state needs that order). Returns
-// false (all gradients zero) for a splat that is in neither layer's composite.
+// `composite_step_vjp` for one splat of a front-to-back compositing inside the layered one, with the
+// output gradients scaled by `scale`; visited back to front (updates the running T and behind sum).
 template <typename T, int CAP>
-R2D_HD bool layer_step_vjp(LayerGrad<T, CAP>& g, T alpha, T z, const T* f, int nf, T limit, int32_t pos, T& g_alpha,
-                           T& g_z, T* g_f) {
-    g_alpha = g_z = T(0);
-#pragma unroll
-    for (int k = 0; k < CAP; ++k) g_f[k] = T(0);
-    if (alpha <= T(0)) return false;
-    if (in_front(alpha, z, limit)) {
-        T dot = T(0);
-#pragma unroll
-        for (int k = 0; k < CAP; ++k) {
-            if (k < nf) {
-                dot += g.g_feat[k] * f[k];
-                g_f[k] = g.front_scale * alpha * g.g_feat[k];
-            }
-        }
-        g_alpha = g.g_front_opacity * g.clear * r_rcp(T(1) - alpha) +
-                  g.front_scale * (dot - g.g_feat_dot_front + g.g_depth * (z - g.front_mean_depth));
-        g_z = g.front_scale * alpha * g.g_depth;
-        return true;
-    }
-    if (pos > g.back_last) return false;
+R2D_HD void ordered_step_vjp(const LayerGrad<T, CAP>& g, T scale, T& transmittance, T& behind, T alpha, T z,
+                             const T* f, int nf, T& g_alpha, T& g_z, T* g_f) {
     const T inv_one_minus = r_rcp(T(1) - alpha);
-    const T t_before = g.back_transmittance * inv_one_minus;
+    const T t_before = transmittance * inv_one_minus;
     const T w = alpha * t_before;
     T c = g.g_acc + g.g_depth * z;
 #pragma unroll
     for (int k = 0; k < CAP; ++k) {
         if (k < nf) {
             c += g.g_feat[k] * f[k];
-            g_f[k] = g.clear * w * g.g_feat[k];
+            g_f[k] = scale * w * g.g_feat[k];
         }
     }
-    c *= g.clear;
-    g_alpha = t_before * c - g.behind * inv_one_minus;
-    g_z = g.clear * w * g.g_depth;
-    g.behind += c * w;
-    g.back_transmittance = t_before;
+    c *= scale;
+    g_alpha = t_before * c - behind * inv_one_minus;
+    g_z = scale * w * g.g_depth;
+    behind += c * w;
+    transmittance = t_before;
+}
+
+// dL/dalpha, dL/dz and dL/df (into g_f[CAP]) of the splat at `pos` through the layered features, A
+// and D; splats visited back to front (the running states of the splats in front of the layer and
+// behind it need that order). Returns false (all gradients zero) for a splat that is in none of the
+// composites.
+template <typename T, int CAP>
+R2D_HD bool layer_step_vjp(LayerGrad<T, CAP>& g, T alpha, T z, const T* f, int nf, const LayerBand<T>& band,
+                           int32_t pos, T& g_alpha, T& g_z, T* g_f) {
+    g_alpha = g_z = T(0);
+#pragma unroll
+    for (int k = 0; k < CAP; ++k) g_f[k] = T(0);
+    if (alpha <= T(0)) return false;
+    if (z < band.lo) {
+        if (pos > g.pre_last) return false;
+        ordered_step_vjp(g, T(1), g.pre_transmittance, g.pre_behind, alpha, z, f, nf, g_alpha, g_z, g_f);
+        return true;
+    }
+    if (z <= band.hi) {
+        T dot = T(0);
+#pragma unroll
+        for (int k = 0; k < CAP; ++k) {
+            if (k < nf) {
+                dot += g.g_feat[k] * f[k];
+                g_f[k] = g.rest * g.front_scale * alpha * g.g_feat[k];
+            }
+        }
+        g_alpha = g.rest * (g.g_front_opacity * g.clear * r_rcp(T(1) - alpha) +
+                            g.front_scale * (dot - g.g_feat_dot_front + g.g_depth * (z - g.front_mean_depth)));
+        g_z = g.rest * g.front_scale * alpha * g.g_depth;
+        return true;
+    }
+    if (pos > g.back_last) return false;
+    ordered_step_vjp(g, g.rest * g.clear, g.back_transmittance, g.behind, alpha, z, f, nf, g_alpha, g_z, g_f);
     return true;
 }
 

@@ -80,35 +80,52 @@ def composite(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float) 
     return torch.cat([out_feats, torch.stack([w.sum(1), (w * z).sum(1), median, distortion], dim=-1)], dim=-1)
 
 
-def front_layer(alpha: Tensor, z: Tensor, tolerance: float) -> Tensor:
-    """(No-grad) mask [T,L,P] of the front layer: the splats hit at the pixel (alpha > 0) whose depth
-    is at most (1 + `tolerance`) times the pixel's nearest hit depth."""
+LAYER_ANCHORS = ("nearest", "median")
+
+
+def layer_masks(alpha: Tensor, z: Tensor, median: Tensor, tolerance: float, anchor: str) -> tuple[Tensor, Tensor]:
+    """(No-grad) masks [T,L,P] of the hit splats (alpha > 0) in front of a pixel's layer and in it.
+
+    `anchor` "nearest": the layer is every hit at most (1 + `tolerance`) times the pixel's nearest hit
+    depth, nothing is in front of it. "median": the layer is the hits within a relative `tolerance` of
+    the pixel's sort-order median depth `median` [T,P] (between (1 - tolerance) and (1 + tolerance)
+    times it), so transparent splats in front of the surface do not set where it starts; the hits in
+    front of it are composited in front of the layer."""
     with torch.no_grad():
         hit = alpha > 0
         nearest = torch.where(hit, z, torch.full_like(z, float("inf"))).amin(dim=1, keepdim=True)
-        return (hit & (z <= nearest * (1.0 + tolerance))).to(alpha.dtype)
+        if anchor == "nearest":
+            return torch.zeros_like(alpha), (hit & (z <= nearest * (1.0 + tolerance))).to(alpha.dtype)
+        a = median[:, None, :]
+        pre = hit & (z < a * (1.0 - tolerance))
+        return pre.to(alpha.dtype), (hit & ~pre & (z <= a * (1.0 + tolerance))).to(alpha.dtype)
 
 
-def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float, tolerance: float) -> Tensor:
+def composite_layered(alpha: Tensor, z: Tensor, feats: Tensor, near: float, far: float, tolerance: float,
+                      anchor: str = "nearest") -> Tensor:
     """`composite` with EWA surface splatting's fuzzy z-buffer (Zwicker et al. 2001) for the colour.
 
-    The `front_layer` splats have their features averaged with the weights alpha_i, so the splats of
-    one surface are blended independently of their sort order, and the layer's opacity is
-    A_f = 1 - prod(1 - alpha_i). The splats behind it are composited front to back under it (with
-    `composite`'s stop at TRANSMITTANCE_THRESHOLD): F = A_f F_front + (1 - A_f) F_back,
-    A = A_f + (1 - A_f) A_back, depth sum likewise. The median depth and distortion channels are
+    The layer's splats (`layer_masks`) have their features averaged with the weights alpha_i, so the
+    splats of one surface are blended independently of their sort order, and the layer's opacity is
+    A_f = 1 - prod(1 - alpha_i). The splats in front of the layer and those behind it are each
+    composited front to back (with `composite`'s stop at TRANSMITTANCE_THRESHOLD), in front of it and
+    under it: F = F_pre + T_pre (A_f F_front + (1 - A_f) F_back), with T_pre the transmittance of the
+    splats in front; A and the depth sum likewise. The median depth and distortion channels are
     `composite`'s. Same [T,P,F+4] layout as `composite`.
     """
     median, distortion = median_and_distortion(alpha, z, *sort_order_weights(alpha), near, far)
-    front = front_layer(alpha, z, tolerance)
+    pre, front = layer_masks(alpha, z, median, tolerance, anchor)
+    w_pre, _, pre_composited = sort_order_weights(alpha * pre)
+    t_pre = torch.prod(1.0 - alpha * pre * pre_composited, dim=1)
     a_front = alpha * front
     norm = a_front.sum(1).clamp_min(1e-12)
     opacity_front = 1.0 - torch.prod(1.0 - a_front, dim=1)
     feats_front = torch.einsum("tlp,tlf->tpf", a_front, feats) / norm[..., None]
     depth_front = (a_front * z).sum(1) / norm
-    w_back = sort_order_weights(alpha * (1.0 - front))[0]
+    w_back = sort_order_weights(alpha * (1.0 - front - pre))[0]
     under = 1.0 - opacity_front
-    out_feats = opacity_front[..., None] * feats_front + under[..., None] * torch.einsum("tlp,tlf->tpf", w_back, feats)
-    acc = opacity_front + under * w_back.sum(1)
-    depth_sum = opacity_front * depth_front + under * (w_back * z).sum(1)
+    rest_feats = opacity_front[..., None] * feats_front + under[..., None] * torch.einsum("tlp,tlf->tpf", w_back, feats)
+    out_feats = torch.einsum("tlp,tlf->tpf", w_pre, feats) + t_pre[..., None] * rest_feats
+    acc = w_pre.sum(1) + t_pre * (opacity_front + under * w_back.sum(1))
+    depth_sum = (w_pre * z).sum(1) + t_pre * (opacity_front * depth_front + under * (w_back * z).sum(1))
     return torch.cat([out_feats, torch.stack([acc, depth_sum, median, distortion], dim=-1)], dim=-1)

@@ -40,11 +40,13 @@ def rasterize_tiles(
     near: float,
     far: float,
     layer_tolerance: float = 0.0,
+    layer_anchor: str = "nearest",
     screen_planes: Tensor | None = None,
 ) -> tuple[Tensor, Tensor]:
     """Composite all splats into an [H,W,F+4] buffer (features, A, D, median, distortion, see
     `composite`) and return it with the per-splat on-screen mask. `kind` ("surfel" | "gaussian")
-    picks the (splat, pixel) function; `layer_tolerance` > 0 composites with `composite_layered`;
+    picks the (splat, pixel) function; `layer_tolerance` > 0 composites with `composite_layered`
+    (its layers set by `layer_anchor`);
     `screen_planes` [N,9] (surfels, `surfel_math.screen_planes`) carries the densification gradient.
     The compiled backends implement the same signature."""
     pair_fn = PAIR_FNS[kind]
@@ -78,7 +80,7 @@ def rasterize_tiles(
         alpha = splat_alpha(rho, z, g[:, :, 2:3], g[:, :, 3:4], near)
         feat = g[:, :, 4 + q : 4 + q + f]
         if layer_tolerance > 0:
-            results.append(composite_layered(alpha, z, feat, near, far, layer_tolerance))
+            results.append(composite_layered(alpha, z, feat, near, far, layer_tolerance, layer_anchor))
         else:
             results.append(composite(alpha, z, feat, near, far))
         done_tiles.append(tiles)

@@ -88,6 +88,7 @@ class Sugar2DModelConfig(ModelConfig):
     sky_alpha_margin_px: int = 3  # pixels this close to the prior's sky edge are left out of the sky alpha term (blurred prior edges)
     surfel_lowpass: Literal["2dgs", "coverage", "none"] = "2dgs"  # 2DGS Eq. 11 filter as is, scaled by the surfel's footprint, or none (rasterize_surfels lowpass)
     layer_tolerance_px: float = 0.0  # > 0: EWA surface splatting's fuzzy z-buffer for the colour, layers this many pixel footprints deep (rasterize_surfels layer_tolerance = px / fx); 0 = 2DGS's sort-order blending
+    layer_anchor: Literal["nearest", "median"] = "nearest"  # where a pixel's layer lies: behind its nearest surfel, or around its median depth with the surfels in front composited in front of it (rasterize_surfels layer_anchor)
     near_plane: float = 0.01  # surfel/intersection near cull in nerfstudio's normalised frame
     far_plane: float = 100.0  # far cull; also normalises the distortion depth
     mesh_after_train: bool = True  # paper §2.2: write RUN/stage1_mesh.ply (original frame) after training
@@ -373,7 +374,8 @@ class Sugar2DModel(Model):
         out = rasterize_surfels(p["means"], p["quats"], torch.exp(p["scales"]), torch.sigmoid(p["opacities"])[:, 0],
                                 sh, viewmat, K, width, height, sh_degree=self.active_sh_degree(),
                                 background=background, near=self.config.near_plane, far=self.config.far_plane,
-                                lowpass=self.config.surfel_lowpass, layer_tolerance=self.config.layer_tolerance_px / float(K[0, 0]))
+                                lowpass=self.config.surfel_lowpass, layer_tolerance=self.config.layer_tolerance_px / float(K[0, 0]),
+                                layer_anchor=self.config.layer_anchor)
         rgb = out.rgb
         if self.sky is not None:
             rgb = rgb + (1 - out.alpha) * self.sky(ray_directions(rot_c2w, K, width, height))
