@@ -19,16 +19,21 @@
 # surface bias: the plane sweep's own offset): object Chamfer -14% on the bunny over two seeds (the
 # seeds spread by 8%), -2% on the cow (within its seeds), the offset the same; 36% more surfels,
 # nearly all on the ground and the sky, and about 20% more time. A 30k run keeps the paper's interval.
-# The colour layers are 12 pixel footprints deep, not sugar2d-unbiased's 3 (RESULTS, surface bias: the
-# layer depth): over two seeds each the offset is 0.045 px (cow) and 0.085 px (bunny) smaller, 10-40x
-# the seeds' spread, the object Chamfer within 1.3% and F@1% within 0.003 of the 3 px runs; the cow's
-# ground flatter, the bunny's rougher; 7% fewer surfels.
+# The colour layers lie around each pixel's median depth, 6 pixel footprints in front and behind, with
+# the surfels in front of that composited in front of the layer (RESULTS, surface bias: where the layer
+# lies). A layer behind the nearest hit starts at a nearly transparent surfel in front of the surface,
+# which left part of the surface to sort-order blending; that is why 12 px behind the nearest hit had
+# beaten 3 px. Against 12 px behind the nearest hit, over two seeds each: the offset 0.040 px (cow) and
+# 0.024 px (bunny) smaller, 4-40x the seeds' spread; F@0.5% within 0.03 of the oracle on both scenes
+# (the bunny's +0.007); the object Chamfer +2% on both (within the seeds' spread, higher on both seed-1
+# runs); the cow's ground 19% rougher, the bunny's 7% flatter; 8% fewer surfels.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 12 pixel footprints deep (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower)."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
-  pipeline.model.layer_tolerance_px: 12.0
+  pipeline.model.layer_tolerance_px: 6.0
+  pipeline.model.layer_anchor: median
   pipeline.model.init_depth_correction: photometric
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
