@@ -154,6 +154,28 @@ def test_oracle_recovers_the_visible_surface(small_scene):
     assert m.chamfer_rel < 0.01
 
 
+def test_oracle_keeps_an_object_its_ground_does_not_touch(tmp_path, monkeypatch):
+    # an object lying on the ground need not share a component with it: the fused GT is cut just above
+    # the ground (below the evaluation's crop), so the largest component is the ground alone
+    import sugar2d_method.eval.oracle as oracle_module
+
+    scene = tmp_path / "ground"
+    write_scene(scene, SynthConfig(views=12, width=96, height=72, background="plane"))
+    ground_y = json.loads((scene / "transforms.json").read_text())["sugar2d_synth"]["ground"]["y"]
+    real_fuse = oracle_module.fuse
+
+    def fuse_cut(views, settings):
+        mesh = real_fuse(views, settings)
+        y = np.asarray(mesh.vertices)[np.asarray(mesh.triangles)][:, :, 1]
+        mesh.remove_triangles_by_mask(((y > ground_y + 0.005) & (y < ground_y + 0.02)).any(axis=1))
+        return mesh
+
+    monkeypatch.setattr(oracle_module, "fuse", fuse_cut)
+    m, _, mesh = oracle(scene, samples=20000)
+    assert len(np.unique(np.asarray(mesh.cluster_connected_triangles()[0]))) >= 2
+    assert m.fscore_1 > 0.9
+
+
 def test_cli_oracle_reports_its_signed_offset_in_pixels(small_scene):
     exe = str(Path(sys.executable).parent / "sugar2d-eval")
     out = subprocess.run([exe, "oracle", str(small_scene), "--samples", "20000", "--json", "-"], capture_output=True, text=True)

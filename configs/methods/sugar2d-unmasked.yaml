@@ -24,8 +24,8 @@
 # lies). A layer behind the nearest hit starts at a nearly transparent surfel in front of the surface,
 # which left part of the surface to sort-order blending; that is why 12 px behind the nearest hit had
 # beaten 3 px. Against 12 px behind the nearest hit, over two seeds each: the offset 0.040 px (cow) and
-# 0.024 px (bunny) smaller, 4-40x the seeds' spread; F@0.5% within 0.03 of the oracle on both scenes
-# (the bunny's +0.007); the object Chamfer +2% on both (within the seeds' spread, higher on both seed-1
+# 0.024 px (bunny) smaller, 4-40x the seeds' spread; F@0.5% the same (cow) and +0.007 (bunny); the
+# object Chamfer +2% on both (within the seeds' spread, higher on both seed-1
 # runs); the cow's ground 19% rougher, the bunny's 7% flatter; 8% fewer surfels.
 name: sugar2d-unmasked
 description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower)."

@@ -1,6 +1,8 @@
 """The best a depth-fusion mesh can do on a synthetic scene: fuse its exact GT depth maps with
-the TSDF settings the method uses, clean up as the method does, and compare with the GT mesh (on a
-scene with a ground: in the object crop of `object_crop.py`, as the method's mesh is evaluated)."""
+the TSDF settings the method uses, clean up as the method does (the largest component, and on a scene
+with a ground every component the views see, as `mesh.keep-seen`: an object lying on the ground need
+not be connected to it), and compare with the GT mesh (on a scene with a ground: in the object crop
+of `object_crop.py`, as the method's mesh is evaluated)."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from PIL import Image
 from sugar2d_method.eval.mesh_metrics import MeshMetrics
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region
 from sugar2d_method.frames import FLIP_YZ
-from sugar2d_method.mesh.cleanup import keep_largest_components
+from sugar2d_method.mesh.cleanup import SeenBy, keep_largest_components
 from sugar2d_method.mesh.tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
 
 def load_transforms(scene: Path) -> dict:
@@ -63,8 +65,12 @@ def oracle(scene: Path, tsdf: TSDFConfig | None = None, samples: int = 200000) -
     meta = load_transforms(scene)
     c2ws = np.stack([true_camera(meta, f)[1] for f in meta["frames"]])
     settings = resolve_settings(tsdf or TSDFConfig(), c2ws)
-    mesh = keep_largest_components(fuse(gt_views(scene, meta), settings))
+    region = ObjectRegion.from_meta(meta)
+    seen_by = None
+    if region is not None and region.ground_y is not None:
+        seen_by = SeenBy([(K, w2c, depth.shape[0], depth.shape[1]) for depth, _, K, w2c in gt_views(scene, meta)])
+    mesh = keep_largest_components(fuse(gt_views(scene, meta), settings), seen_by=seen_by)
     gt = o3d.io.read_triangle_mesh(str(scene / meta["sugar2d_synth"]["gt_mesh"]))
     metrics, _ = compare_in_region(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
-                                   np.asarray(mesh.triangles), ObjectRegion.from_meta(meta), samples=samples)
+                                   np.asarray(mesh.triangles), region, samples=samples)
     return metrics, settings, mesh
