@@ -26,7 +26,8 @@
 # beaten 3 px. Against 12 px behind the nearest hit, over two seeds each: the offset 0.040 px (cow) and
 # 0.024 px (bunny) smaller, 4-40x the seeds' spread; F@0.5% the same (cow) and +0.007 (bunny); the
 # object Chamfer +2% on both (within the seeds' spread, higher on both seed-1
-# runs); the cow's ground 19% rougher, the bunny's 7% flatter; 8% fewer surfels.
+# runs); the cow's ground 19% rougher, the bunny's 7% flatter; 8% fewer surfels. On a held-out scene
+# (a bone on the ground, one seed) neutral: offset 0.01 px smaller, Chamfer +1%.
 name: sugar2d-unmasked
 description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower)."
 base: sugar2d
