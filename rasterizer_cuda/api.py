@@ -142,10 +142,9 @@ def _choose_backend(backend: str, means: Tensor, channels: int) -> tuple[str, Ti
 def _render(backend: str, means: Tensor, channels: int, layer_tolerance: float, layer_anchor: str, fusable: bool,
             unfused: Callable[[TileFn], dict], fused: Callable[[str, TileFn], dict]) -> dict:
     """Render with `_choose_backend`'s tiles (`layer_tolerance` > 0: layered compositing, its layers
-    set by `layer_anchor`): the
-    compiled backends preprocess in one fused call, `fused(choice, tiles)`, where `fusable` (the
-    camera needs no gradient, no precomputed covariance); otherwise the reference's PyTorch
-    preprocessing, `unfused(tiles)`. backend="auto": a CUDA kernel that cannot launch on this card
+    set by `layer_anchor`): the compiled backends preprocess in one fused call, `fused(choice, tiles)`,
+    where `fusable` (the camera needs no gradient, no precomputed covariance); otherwise the
+    reference's PyTorch preprocessing, `unfused(tiles)`. backend="auto": a CUDA kernel that cannot launch on this card
     (one warning) makes this and every later call use the reference preprocessing and the host build."""
     global _cuda_failed
     if not layer_tolerance >= 0:
@@ -357,7 +356,8 @@ def rasterize_gaussians(
     from . import compiled
 
     out = _render(
-        backend, means, channels, layer_tolerance, layer_anchor, covars is None and not (viewmat.requires_grad or K.requires_grad),
+        backend, means, channels, layer_tolerance, layer_anchor,
+        covars is None and not (viewmat.requires_grad or K.requires_grad),
         lambda tiles: reference.render_gaussians(means, quats, scales, covars, opacities, colors, sh_degree, viewmat,
                                                  K, width, height, bg, near, far, eps2d, tiles, antialiased),
         lambda choice, tiles: compiled.render_gaussians(choice, means, quats, scales, opacities, colors, sh_degree,

@@ -551,11 +551,12 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
         median_pos.fill_(std::numeric_limits<int32_t>::min());
     }
     if (layer_tolerance > 0) {
+        const LayerSpec<float> spec{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor};
         auto launch = R2D_PICK(forward_layered_kernel, kind, nf);
         launch<<<int(n_tiles), BLOCK, 0, stream>>>(
             sorted.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
-            float(near), float(far), LayerSpec<float>{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor}, image.data_ptr<float>(), aux.data_ptr<float>(),
+            float(near), float(far), spec, image.data_ptr<float>(), aux.data_ptr<float>(),
             last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
     } else {
         auto launch = R2D_PICK(forward_kernel, kind, nf);
@@ -613,11 +614,12 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     auto g_planes = torch::zeros({planes ? n_in : int64_t(0), int64_t(PLANE_PARAMS)}, center.options());
     float* g_planes_ptr = planes ? g_planes.data_ptr<float>() : nullptr;
     if (layer_tolerance > 0) {
+        const LayerSpec<float> spec{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor};
         auto launch = R2D_PICK(backward_layered_kernel, kind, nf);
         launch<<<tiles_x * tiles_y, BLOCK, 0, stream>>>(
             sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), tiles_x, center.data_ptr<float>(),
             opacity.data_ptr<float>(), params.data_ptr<float>(), feats.data_ptr<float>(), nf, int(width), int(height),
-            float(near), float(far), LayerSpec<float>{float(1.0 + layer_tolerance), float(1.0 - layer_tolerance), median_anchor}, grad_image.data_ptr<float>(),
+            float(near), float(far), spec, grad_image.data_ptr<float>(),
             g_center.data_ptr<float>(), g_opacity.data_ptr<float>(), g_params.data_ptr<float>(),
             g_feats.data_ptr<float>(), g_planes_ptr);
         R2D_LAUNCH_CHECK();

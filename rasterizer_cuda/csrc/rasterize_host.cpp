@@ -379,9 +379,10 @@ std::vector<torch::Tensor> rasterize_forward(torch::Tensor center, torch::Tensor
     AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_forward_host", [&] {
         using T = scalar_t;
         if (layer_tolerance > 0) {
+            const LayerSpec<T> spec{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor};
             auto fn = kind == 0 ? forward_tiles_layered<Kind::Surfel, T> : forward_tiles_layered<Kind::Gaussian, T>;
             fn(bins, box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
-               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), LayerSpec<T>{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor},
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), spec,
                image.data_ptr<T>(), aux.data_ptr<T>(), last.data_ptr<int32_t>(), median_pos.data_ptr<int32_t>());
             return;
         }
@@ -421,10 +422,11 @@ std::vector<torch::Tensor> rasterize_backward(torch::Tensor center, torch::Tenso
     AT_DISPATCH_FLOATING_TYPES(feats.scalar_type(), "rasterize_backward_host", [&] {
         using T = scalar_t;
         if (layer_tolerance > 0) {
+            const LayerSpec<T> spec{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor};
             auto fn = kind == 0 ? backward_tiles_layered<Kind::Surfel, T> : backward_tiles_layered<Kind::Gaussian, T>;
             fn(sorted_ids.data_ptr<int32_t>(), ranges.data_ptr<int32_t>(), int(m[0]), int(m[1]), int(m[2]),
                center.size(0), box.data_ptr<double>(), center.data_ptr<T>(), opacity.data_ptr<T>(), params.data_ptr<T>(),
-               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), LayerSpec<T>{T(1.0 + layer_tolerance), T(1.0 - layer_tolerance), median_anchor},
+               int(params.size(1)), feats.data_ptr<T>(), nf, int(width), int(height), T(near), T(far), spec,
                grad_image.data_ptr<T>(), g_center.data_ptr<T>(), g_opacity.data_ptr<T>(), g_params.data_ptr<T>(),
                g_feats.data_ptr<T>(), planes ? g_planes.data_ptr<T>() : nullptr);
             return;
