@@ -93,8 +93,8 @@ def layer_masks(alpha: Tensor, z: Tensor, median: Tensor, tolerance: float, anch
     front of it are composited in front of the layer."""
     with torch.no_grad():
         hit = alpha > 0
-        nearest = torch.where(hit, z, torch.full_like(z, float("inf"))).amin(dim=1, keepdim=True)
         if anchor == "nearest":
+            nearest = torch.where(hit, z, torch.full_like(z, float("inf"))).amin(dim=1, keepdim=True)
             return torch.zeros_like(alpha), (hit & (z <= nearest * (1.0 + tolerance))).to(alpha.dtype)
         a = median[:, None, :]
         pre = hit & (z < a * (1.0 - tolerance))

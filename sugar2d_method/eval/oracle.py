@@ -63,12 +63,13 @@ def gt_views(scene: Path, meta: dict) -> Iterator[tuple[np.ndarray, np.ndarray, 
 def oracle(scene: Path, tsdf: TSDFConfig | None = None, samples: int = 200000) -> tuple[MeshMetrics, TSDFSettings, o3d.geometry.TriangleMesh]:
     scene = Path(scene)
     meta = load_transforms(scene)
-    c2ws = np.stack([true_camera(meta, f)[1] for f in meta["frames"]])
-    settings = resolve_settings(tsdf or TSDFConfig(), c2ws)
+    cameras = [true_camera(meta, f) for f in meta["frames"]]
+    settings = resolve_settings(tsdf or TSDFConfig(), np.stack([c2w for _, c2w in cameras]))
     region = ObjectRegion.from_meta(meta)
     seen_by = None
     if region is not None and region.ground_y is not None:
-        seen_by = SeenBy([(K, w2c, depth.shape[0], depth.shape[1]) for depth, _, K, w2c in gt_views(scene, meta)])
+        size = [(int(f.get("h", meta.get("h"))), int(f.get("w", meta.get("w")))) for f in meta["frames"]]
+        seen_by = SeenBy([(K, np.linalg.inv(c2w), h, w) for (K, c2w), (h, w) in zip(cameras, size)])
     mesh = keep_largest_components(fuse(gt_views(scene, meta), settings), seen_by=seen_by)
     gt = o3d.io.read_triangle_mesh(str(scene / meta["sugar2d_synth"]["gt_mesh"]))
     metrics, _ = compare_in_region(np.asarray(gt.vertices), np.asarray(gt.triangles), np.asarray(mesh.vertices),
