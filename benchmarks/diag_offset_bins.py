@@ -4,7 +4,9 @@ The predicted mesh's samples within 1% of the diagonal of the GT surface (as `su
 cropped to the object on scenes with a ground), binned by how many training views see their
 closest GT point (exact GT depth maps, `diag_completeness.view_counts`); per bin the median signed
 distance to the GT surface in training pixels at the object (negative = inside) and the share
-of the samples. Optionally a plot of all meshes.
+of the samples. Also over all the samples (floaters included): each bin's part of the accuracy
+(its distances summed over the sample count, so the parts add up to the accuracy), its mean
+distance and, on a scene with a ground, its samples' median height above it (/ the diagonal). Optionally a plot of all meshes.
 
   python benchmarks/diag_offset_bins.py --scene SCENE [--labels A B] [--plot OUT.png] MESH.ply [MESH.ply ...]
 """
@@ -38,12 +40,16 @@ def offsets_per_bin(scene: Path, mesh_path: Path, samples: int, tolerance: float
     points, _ = sample_surface(v, f, samples, np.random.default_rng(0))
     d, normals, signed = surface_distances(points, gt_v, gt_f)
     near = d < 0.01 * diag
-    closest = points[near] - signed[near, None] * normals[near]
-    masks = bin_masks(view_counts(scene, closest, tolerance))
-    off = signed[near] / pixel
-    return {"mesh": str(mesh_path), "pixel": pixel, "median_px": float(np.median(off)),
-            "per_bin_median_px": [float(np.median(off[m])) if m.any() else None for m in masks],
-            "per_bin_share": [float(m.mean()) for m in masks]}
+    masks = bin_masks(view_counts(scene, points - signed[:, None] * normals, tolerance))
+    off = signed / pixel
+    return {"mesh": str(mesh_path), "pixel": pixel, "median_px": float(np.median(off[near])),
+            "per_bin_median_px": [float(np.median(off[m & near])) if (m & near).any() else None for m in masks],
+            "per_bin_share": [float((m & near).sum() / near.sum()) for m in masks],
+            "accuracy": float(d.mean()), "per_bin_accuracy_part": [float(d[m].sum() / len(d)) for m in masks],
+            "per_bin_mean_distance": [float(d[m].mean()) if m.any() else None for m in masks],
+            "per_bin_height_median": [float(np.median(points[m, 1] - region.ground_y) / diag)
+                                      if m.any() and region is not None and region.ground_y is not None else None
+                                      for m in masks]}
 
 
 def plot(rows: list[dict], labels: list[str], out: Path) -> None:

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from rasterizer_cuda import normal_from_depth, rasterize_surfels
-from sugar2d_method.stage1.losses import (depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy,
-                                          photometric_loss, ssim)
+from sugar2d_method.stage1.losses import (depth_edge_weight, depth_normal_loss, distortion_loss, normal_prior_loss,
+                                          opacity_entropy, photometric_loss, ssim)
+from sugar2d_method.stage1.sky import ray_directions
 
 
 def test_ssim_and_photometric_loss():
@@ -61,6 +62,27 @@ def test_depth_normal_consistency_on_a_tiny_render():
     depth_normal = normal_from_depth(out.depth_median, torch.eye(4), K) * out.alpha.detach()
     # interior 6x6 pixels: 1 - 0.5 * 0.5; 1-pixel border: the depth normal is 0, error 1
     assert float(depth_normal_loss(out.normal.detach(), depth_normal)) == pytest.approx((36 * 0.75 + 28) / 64, abs=1e-4)
+
+
+def test_depth_edge_weight_leaves_out_a_depth_jump_only():
+    """A wall at z = 2 with a step to z = 4 half way across: the depth normal beside the step (central
+    differences across it) is nearly perpendicular to the rays and gets weight 0; the flat parts, a
+    plane tilted 45 degrees (up to 70 degrees from the rays) and pixels without a depth normal keep 1."""
+    K = torch.tensor([[16.0, 0, 8], [0, 16.0, 8], [0, 0, 1]], dtype=torch.float64)
+    rays = ray_directions(torch.eye(3, dtype=torch.float64), K, 16, 16)
+    step = torch.full((16, 16, 1), 2.0, dtype=torch.float64)
+    step[:, 8:] = 4.0
+    normal = normal_from_depth(step, torch.eye(4, dtype=torch.float64), K)
+    weight = depth_edge_weight(normal, rays, 0.25)
+    inner = weight[1:-1]  # normal_from_depth leaves the image border at 0
+    assert torch.all(inner[:, 7:9] == 0) and torch.all(inner[:, 1:7] == 1) and torch.all(inner[:, 9:-1] == 1)
+    assert torch.all(weight[0] == 1) and torch.all(weight[:, 0] == 1)  # no depth normal: kept
+    ys, xs = torch.meshgrid(torch.arange(16.0, dtype=torch.float64) + 0.5, torch.arange(16.0, dtype=torch.float64) + 0.5, indexing="ij")
+    tilted = (2.0 / (1 + (xs - 8) / 16))[..., None]  # the plane z = 2 - x
+    assert torch.all(depth_edge_weight(normal_from_depth(tilted, torch.eye(4, dtype=torch.float64), K), rays, 0.25)[1:-1, 1:-1] == 1)
+    err = 1 - (normal * torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)).sum(-1)
+    assert float(depth_normal_loss(torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64).expand(16, 16, 3), normal, weight)) == \
+        pytest.approx(float((err * weight).sum() / 256))
 
 
 def test_opacity_entropy_is_lowest_at_zero_and_one():

@@ -376,3 +376,27 @@ def test_opacity_entropy_runs_after_densification_then_prunes_the_half_transpare
     model.step = 171
     outputs = model.get_outputs(cameras[0:1])
     assert "opacity_entropy" not in model.get_loss_dict(outputs, targets[0])
+
+
+def test_depth_normal_edge_cos_leaves_the_depth_jumps_out_of_lc():
+    """With `depth_normal_edge_cos`, the training outputs carry Lc's per-pixel weight (0 across the
+    random surfels' depth jumps) and Lc is that weighted mean; without it Lc is the paper's plain mean."""
+    camera = _cameras()[0:1]
+    image = torch.full((H, W, 3), 128, dtype=torch.uint8)
+
+    def lc(edge_cos: float):
+        model = _model(depth_normal_edge_cos=edge_cos)
+        model.train()
+        model.step = model.schedule.depth_normal_from
+        out = model.get_outputs(camera)
+        return out, float(model.get_loss_dict(out, {"image": image})["depth_normal"])
+
+    plain_out, plain = lc(0.0)
+    edged_out, edged = lc(0.3)
+    assert "depth_normal_weight" not in plain_out
+    weight = edged_out["depth_normal_weight"]
+    assert 0 < int((weight == 0).sum()) < weight.numel()
+    err = 1 - (edged_out["normal_world"] * edged_out["depth_normal_world"]).sum(-1)
+    assert edged == pytest.approx(0.05 * float((err * weight).mean()), rel=1e-5)
+    assert plain == pytest.approx(0.05 * float(err.mean()), rel=1e-5)  # the same surfels and camera
+    assert edged < plain

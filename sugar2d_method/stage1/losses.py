@@ -42,10 +42,25 @@ def photometric_loss(pred: Tensor, gt: Tensor, lambda_dssim: float, mask: Option
     return (1 - lambda_dssim) * (pred - gt).abs().mean() + lambda_dssim * (1 - ssim(pred, gt))
 
 
-def depth_normal_loss(rendered_normal: Tensor, depth_normal: Tensor) -> Tensor:
+def depth_normal_loss(rendered_normal: Tensor, depth_normal: Tensor, weight: Optional[Tensor] = None) -> Tensor:
     """Lc (2DGS): mean over all pixels of 1 - N_rendered · N_from_depth, where the depth normal is
-    already multiplied by the (detached) alpha, as in 2DGS `train.py`."""
-    return (1 - (rendered_normal * depth_normal).sum(-1)).mean()
+    already multiplied by the (detached) alpha, as in 2DGS `train.py`; `weight` [H,W] (e.g.
+    `depth_edge_weight`) multiplies each pixel's term, the mean staying over all pixels."""
+    err = 1 - (rendered_normal * depth_normal).sum(-1)
+    return (err if weight is None else err * weight).mean()
+
+
+def depth_edge_weight(depth_normal: Tensor, ray_dirs: Tensor, min_cos: float) -> Tensor:
+    """1 [H,W] where the depth normal [H,W,3] (any length) makes |cos| >= `min_cos` with the unit
+    view ray [H,W,3], else 0 (no gradient): the central differences of a depth map across a depth
+    jump (an object's outline against the ground behind it) give a normal nearly perpendicular to
+    the ray, and Lc there would pull the two sides into one surface. A surface seen at that grazing
+    angle (a ground from a low camera) is left out too. A pixel without a depth normal (zero alpha)
+    keeps weight 1."""
+    with torch.no_grad():
+        length = depth_normal.norm(dim=-1)
+        cos = (depth_normal * ray_dirs).sum(-1).abs() / length.clamp_min(1e-12)
+        return ((cos >= min_cos) | (length < 1e-8)).to(depth_normal.dtype)
 
 
 def normal_prior_loss(rendered_normal: Tensor, prior_normal: Tensor, valid: Tensor) -> Tensor:

@@ -35,7 +35,7 @@ from .curvature import curvature_weights, normal_curvature
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
 from .init import InitPoints, knn_scales, prior_init, quats_from_normals
-from .losses import depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy, photometric_loss, psnr, ssim
+from .losses import depth_edge_weight, depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
 from .sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
 from .pruning import clone_merge_voxel, dbscan_applies, dbscan_keep_mask
@@ -52,6 +52,7 @@ class Sugar2DModelConfig(ModelConfig):
     _target: Type = field(default_factory=lambda: Sugar2DModel)
     lambda_dssim: float = 0.2  # Lp = (1 - λ) L1 + λ D-SSIM (2DGS/3DGS)
     lambda_depth_normal: float = 0.05  # λc, depth-normal consistency Lc (2DGS), from 7k of 30k
+    depth_normal_edge_cos: float = 0.0  # not in the paper: Lc left out where the depth normal is within this |cos| of the view ray (a depth jump, losses.depth_edge_weight); 0 = everywhere (2DGS)
     lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
     normal_prior_confidence: bool = False  # weight Ln per pixel by the prior's normal confidence κ (not in the paper)
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
@@ -397,6 +398,9 @@ class Sugar2DModel(Model):
             self._last_view = (viewmat.detach(), K)
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
                            background=background)
+            if self.config.depth_normal_edge_cos > 0:
+                outputs["depth_normal_weight"] = depth_edge_weight(depth_normal, ray_directions(rot_c2w, K, width, height),
+                                                                   self.config.depth_normal_edge_cos)
         return outputs
 
     @torch.no_grad()
@@ -443,7 +447,7 @@ class Sugar2DModel(Model):
             losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)
         if self.config.lambda_depth_normal > 0 and self.step >= s.depth_normal_from:
             losses["depth_normal"] = self.config.lambda_depth_normal * depth_normal_loss(
-                outputs["normal_world"], outputs["depth_normal_world"])
+                outputs["normal_world"], outputs["depth_normal_world"], outputs.get("depth_normal_weight"))
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
         if self.opacity_entropy_active(self.step) and self._last_render is not None:
