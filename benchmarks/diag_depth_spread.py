@@ -50,6 +50,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region, object_centre, pixel_footprint  # noqa: E402
 from sugar2d_method.eval.oracle import load_transforms, true_camera  # noqa: E402
 from sugar2d_method.frames import pixel_rays  # noqa: E402
+from trained_run import data_frame, load_pipeline  # noqa: E402
 
 
 def robust(x: np.ndarray) -> dict:
@@ -117,8 +118,6 @@ def consistency_filter(depths: list[np.ndarray], Ks: list[np.ndarray], c2ws: lis
 
 @torch.no_grad()
 def main() -> None:
-    from nerfstudio.utils.eval_utils import eval_setup
-
     from sugar2d_method.mesh.extract import fuse_and_clean, opencv_c2ws, rendered_views, tsdf_settings
     from sugar2d_method.mesh.io import mesh_to_original_frame
     from sugar2d_method.mesh.object_select import CaptureGeometry
@@ -139,14 +138,9 @@ def main() -> None:
     synth = meta["sugar2d_synth"]
     frame_of = {Path(f["file_path"]).stem: f for f in meta["frames"]}
 
-    def full_resolution(config):
-        config.pipeline.datamanager.camera_res_scale_factor = 1.0
-        return config
-
-    _, pipeline, _, _ = eval_setup(a.load_config, test_mode="test", update_config_callback=full_resolution)
+    pipeline = load_pipeline(a.load_config)
     dataset = pipeline.datamanager.train_dataset
-    outputs = dataset._dataparser_outputs
-    transform, scale = outputs.dataparser_transform.numpy(), float(outputs.dataparser_scale)
+    transform, scale = data_frame(pipeline)
     mesh = o3d.io.read_triangle_mesh(str(a.mesh))
     rc = o3d.t.geometry.RaycastingScene()
     rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))

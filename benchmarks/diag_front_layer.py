@@ -35,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import rasterizer_cuda.reference.rasterize as ref_rasterize  # noqa: E402
 from rasterizer_cuda.reference.composite import median_and_distortion, sort_order_weights  # noqa: E402
 from sugar2d_method.eval.oracle import load_transforms  # noqa: E402
+from trained_run import load_pipeline  # noqa: E402
 
 
 class Recorder:
@@ -75,8 +76,6 @@ class Recorder:
 
 
 def main() -> None:
-    from nerfstudio.utils.eval_utils import eval_setup
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--load-config", type=Path, required=True)
     ap.add_argument("--scene", type=Path, required=True)
@@ -87,11 +86,7 @@ def main() -> None:
     meta = load_transforms(a.scene)
     synth = meta["sugar2d_synth"]
 
-    def full_resolution(config):
-        config.pipeline.datamanager.camera_res_scale_factor = 1.0
-        return config
-
-    _, pipeline, _, _ = eval_setup(a.load_config, test_mode="test", update_config_callback=full_resolution)
+    pipeline = load_pipeline(a.load_config)
     model = pipeline.model
     rec = Recorder(a.depths)
     original = ref_rasterize.composite_layered

@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import RING, ObjectRegion  # noqa: E402
 from sugar2d_method.eval.oracle import frame_camera, load_transforms  # noqa: E402
+from trained_run import load_pipeline  # noqa: E402
 
 
 def box_blur(x: np.ndarray, valid: np.ndarray, k: int = 7) -> np.ndarray:
@@ -39,8 +40,6 @@ def box_blur(x: np.ndarray, valid: np.ndarray, k: int = 7) -> np.ndarray:
 
 @torch.no_grad()
 def main() -> None:
-    from nerfstudio.utils.eval_utils import eval_setup
-
     ap = argparse.ArgumentParser()
     ap.add_argument("--load-config", type=Path, required=True)
     ap.add_argument("--scene", type=Path, required=True)
@@ -53,11 +52,7 @@ def main() -> None:
     half = float(np.linalg.norm((region.box_max - region.box_min)[[0, 2]])) / 2
     by_stem = {Path(f["file_path"]).stem: frame_camera(meta, f) for f in meta["frames"]}
 
-    def full_resolution(config):
-        config.pipeline.datamanager.camera_res_scale_factor = 1.0
-        return config
-
-    _, pipeline, _, _ = eval_setup(a.load_config, test_mode="test", update_config_callback=full_resolution)
+    pipeline = load_pipeline(a.load_config)
     dataset = pipeline.datamanager.train_dataset
     scale = float(dataset._dataparser_outputs.dataparser_scale)
     up_ns = dataset._dataparser_outputs.dataparser_transform[:3, :3].numpy() @ np.array([0.0, 1.0, 0.0])

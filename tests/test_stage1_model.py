@@ -394,7 +394,7 @@ def test_depth_normal_edge_cos_leaves_the_depth_jumps_out_of_lc():
     plain_out, plain = lc(0.0)
     edged_out, edged = lc(0.3)
     assert "depth_normal_weight" not in plain_out
-    weight = edged_out["depth_normal_weight"]
+    weight = edged_out["depth_normal_weight"][..., 0]
     assert 0 < int((weight == 0).sum()) < weight.numel()
     err = 1 - (edged_out["normal_world"] * edged_out["depth_normal_world"]).sum(-1)
     assert edged == pytest.approx(0.05 * float((err * weight).mean()), rel=1e-5)

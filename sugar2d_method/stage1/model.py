@@ -400,7 +400,7 @@ class Sugar2DModel(Model):
                            background=background)
             if self.config.depth_normal_edge_cos > 0:
                 outputs["depth_normal_weight"] = depth_edge_weight(depth_normal, ray_directions(rot_c2w, K, width, height),
-                                                                   self.config.depth_normal_edge_cos)
+                                                                   self.config.depth_normal_edge_cos)[..., None]  # [H,W,1], an image
         return outputs
 
     @torch.no_grad()
@@ -447,7 +447,8 @@ class Sugar2DModel(Model):
             losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)
         if self.config.lambda_depth_normal > 0 and self.step >= s.depth_normal_from:
             losses["depth_normal"] = self.config.lambda_depth_normal * depth_normal_loss(
-                outputs["normal_world"], outputs["depth_normal_world"], outputs.get("depth_normal_weight"))
+                outputs["normal_world"], outputs["depth_normal_world"],
+                outputs["depth_normal_weight"][..., 0] if "depth_normal_weight" in outputs else None)
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
         if self.opacity_entropy_active(self.step) and self._last_render is not None:
