@@ -242,6 +242,21 @@ def test_drop_unconfirmed_drops_the_textured_samples_the_photos_reject_and_keeps
     assert len(kept.means) - 400 < len(dropped.means) < len(kept.means) - 50  # view 0's rejected samples
 
 
+def test_a_stricter_sweep_moves_only_the_samples_whose_match_reaches_its_ncc():
+    views = _textured_plane_ring(np.random.default_rng(8))
+    rows, cols = [a.ravel() for a in np.mgrid[6:58:3, 6:78:3]]
+    factor, score = photometric_search(views, 0, rows, cols)
+    threshold = float(np.quantile(score[score > -1], 0.5))  # half the textured samples fall short of it
+    strict = photometric_correction(views, 0, rows, cols, min_ncc=threshold)
+    np.testing.assert_array_equal(strict, np.where(score >= threshold, factor, 1.0))
+    assert 0.3 < (strict != 1.0).mean() < 0.7
+    dropped = photometric_correction(views, 0, rows, cols, drop_unconfirmed=True, min_ncc=threshold)
+    assert np.isnan(dropped[(score > -1) & (score < threshold)]).all()
+    with pytest.raises(ValueError, match="init_sweep_min_ncc: expected a mean NCC in"):
+        prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), per_image=10, max_points=100, use_depth=True,
+                   use_normals=False, correction="photometric", sweep_min_ncc=1.5)
+
+
 def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface():
     """Exact priors on a sphere 20 px in curvature radius: the planar patch's outer pixels lie behind
     the tangent plane, so the best plane sits behind the surface; the chords follow it."""

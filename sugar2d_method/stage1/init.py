@@ -40,8 +40,9 @@ sample, on the plane through the moved point with the prior normal (fronto-paral
 has none), is projected into the `PH_NEIGHBOURS` views nearest in viewing direction; the cost is 1
 minus the mean of the best `PH_BEST` normalised cross-correlations (NCC) of the grey patches, so a
 neighbour that is occluded there or sees a highlight does not count. A sample moves only where its
-own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches `PH_MIN_NCC`; the rest
-(textureless surfaces, occlusion in most neighbours) keep their prior depth, so nothing is dropped.
+own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches `PH_MIN_NCC` (the
+model's `init_sweep_min_ncc`); the rest (textureless surfaces, occlusion in most neighbours) keep
+their prior depth, so nothing is dropped.
 With `drop_unconfirmed` the textured samples whose best depth the photos still reject (mean NCC below
 `PH_MIN_NCC` although at least one neighbour sees the patch) are dropped instead: most of them lie
 where the prior is worst (blurred occlusion edges, behind the object), several % of the depth off,
@@ -292,14 +293,15 @@ def _grey(view: PriorView):
 
 
 def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray,
-                           surface: str = "plane", drop_unconfirmed: bool = False) -> np.ndarray:
+                           surface: str = "plane", drop_unconfirmed: bool = False,
+                           min_ncc: float = PH_MIN_NCC) -> np.ndarray:
     """Per-sample depth factor [n] of the photometric correction of view `index`'s samples at pixels
-    (rows, cols) (see the module docstring); 1 where the photos do not decide, NaN (drop) where
-    `drop_unconfirmed` and the photos reject a textured sample."""
+    (rows, cols) (see the module docstring); 1 where the photos do not decide (mean NCC below
+    `min_ncc`), NaN (drop) where `drop_unconfirmed` and the photos reject a textured sample."""
     factor, score = photometric_search(views, index, rows, cols, surface)
-    out = np.where(score >= PH_MIN_NCC, factor, 1.0)
+    out = np.where(score >= min_ncc, factor, 1.0)
     if drop_unconfirmed:
-        out[(score > -1.0) & (score < PH_MIN_NCC)] = np.nan
+        out[(score > -1.0) & (score < min_ncc)] = np.nan
     return out
 
 
@@ -441,15 +443,18 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
                correction: str = "none", skip_depth_edges: bool = False,
                drop_unconfirmed: bool = False, sweep_surface: str = "plane",
-               weighting: str = "centre") -> InitPoints:
+               weighting: str = "centre", sweep_min_ncc: float = PH_MIN_NCC) -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
     `correction` "none" (paper), "sfm-local", "multiview" or "photometric" (its patch on `sweep_surface`
-    "plane" or "chord"; with `drop_unconfirmed`, the textured samples the photos reject are dropped);
+    "plane" or "chord", a sample moving where its mean NCC reaches `sweep_min_ncc`; with
+    `drop_unconfirmed`, the textured samples the photos reject are dropped);
     `skip_depth_edges` draws no sample near a jump of the prior depth; `weighting` "centre" (paper)
     or "curvature" (the centred weights times the prior normals' curvature term)."""
     if correction not in ("none", "sfm-local", "multiview", "photometric"):
         raise ValueError("init_depth_correction: expected 'none', 'sfm-local', 'multiview' or 'photometric', "
                          f"got {correction!r}")
+    if not 0.0 < sweep_min_ncc <= 1.0:
+        raise ValueError(f"init_sweep_min_ncc: expected a mean NCC in (0, 1], got {sweep_min_ncc}")
     if weighting not in ("centre", "curvature"):
         raise ValueError(f"init_sample_weighting: expected 'centre' or 'curvature', got {weighting!r}")
     rng = np.random.default_rng(seed)
@@ -480,7 +485,7 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
         elif correction == "multiview" and len(views) > 1:
             factor = multiview_correction(views, index, p)
         elif correction == "photometric" and len(views) > 1:
-            factor = photometric_correction(views, index, r, c, sweep_surface, drop_unconfirmed)
+            factor = photometric_correction(views, index, r, c, sweep_surface, drop_unconfirmed, sweep_min_ncc)
         if factor is not None:
             keep = np.isfinite(factor)
             r, c, p, n, factor = r[keep], c[keep], p[keep], n[keep], factor[keep]

@@ -34,7 +34,7 @@ from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 from .curvature import curvature_weights, normal_curvature
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
-from .init import InitPoints, knn_scales, prior_init, quats_from_normals
+from .init import PH_MIN_NCC, InitPoints, knn_scales, prior_init, quats_from_normals
 from .losses import depth_edge_weight, depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
 from .sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
@@ -61,6 +61,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
     init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
     init_drop_unconfirmed: bool = False  # not in the paper: init_depth_correction photometric drops the textured samples the photos reject instead of keeping their prior depth (stage1/init.py)
+    init_sweep_min_ncc: float = PH_MIN_NCC  # not in the paper: init_depth_correction photometric moves a sample only where the mean NCC of its best neighbours reaches this (stage1/init.py)
     init_sweep_surface: Literal["plane", "chord"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, or following the prior normals' curvature (chords; stage1/init.py)
     init_sample_weighting: Literal["centre", "curvature"] = "centre"  # paper §2.1: centre-weighted depth samples; "curvature" (not in the paper) also weights them by the prior normals' curvature (stage1/init.py)
     init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
@@ -132,7 +133,8 @@ class Sugar2DModel(Model):
             raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
                              f"training views, got {self.config.densify_window_passes}")
         for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
-                           ("init_sweep_surface", self.config.init_sweep_surface != "plane")):
+                           ("init_sweep_surface", self.config.init_sweep_surface != "plane"),
+                           ("init_sweep_min_ncc", self.config.init_sweep_min_ncc != PH_MIN_NCC)):
             if used and self.config.init_depth_correction != "photometric":
                 raise ValueError(f"pipeline.model.{name}: needs init_depth_correction 'photometric' "
                                  f"(got {self.config.init_depth_correction!r})")
@@ -213,7 +215,8 @@ class Sugar2DModel(Model):
                           skip_depth_edges=self.config.init_skip_depth_edges,
                           drop_unconfirmed=self.config.init_drop_unconfirmed,
                           sweep_surface=self.config.init_sweep_surface,
-                          weighting=self.config.init_sample_weighting)
+                          weighting=self.config.init_sample_weighting,
+                          sweep_min_ncc=self.config.init_sweep_min_ncc)
         if len(init.means) < 4 and "prior_views" in metadata and provider is None:
             # inference mode (no images loaded): the checkpoint replaces these placeholders
             return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
