@@ -48,9 +48,9 @@ from scipy.ndimage import binary_erosion, maximum_filter, minimum_filter
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region, object_centre, pixel_footprint  # noqa: E402
-from sugar2d_method.eval.oracle import load_transforms, true_camera  # noqa: E402
+from sugar2d_method.eval.oracle import true_camera  # noqa: E402
 from sugar2d_method.frames import pixel_rays  # noqa: E402
-from trained_run import data_frame, load_pipeline  # noqa: E402
+from trained_run import load_trained_scene  # noqa: E402
 
 
 def robust(x: np.ndarray) -> dict:
@@ -134,13 +134,8 @@ def main() -> None:
     ap.add_argument("--save", type=Path, help="write each fused mesh here (data frame)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
-    meta = load_transforms(a.scene)
-    synth = meta["sugar2d_synth"]
-    frame_of = {Path(f["file_path"]).stem: f for f in meta["frames"]}
-
-    pipeline = load_pipeline(a.load_config)
+    meta, synth, frame_of, pipeline, transform, scale = load_trained_scene(a.load_config, a.scene)
     dataset = pipeline.datamanager.train_dataset
-    transform, scale = data_frame(pipeline)
     mesh = o3d.io.read_triangle_mesh(str(a.mesh))
     rc = o3d.t.geometry.RaycastingScene()
     rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))

@@ -45,8 +45,8 @@ from scipy.ndimage import binary_erosion, maximum_filter, minimum_filter
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region, object_centre, pixel_footprint  # noqa: E402
-from sugar2d_method.eval.oracle import load_transforms, true_camera  # noqa: E402
-from trained_run import data_frame, load_pipeline  # noqa: E402
+from sugar2d_method.eval.oracle import true_camera  # noqa: E402
+from trained_run import load_trained_scene  # noqa: E402
 
 
 def far_side_of_jumps(depth: np.ndarray, jump: float, k: int, step_ratio: float) -> np.ndarray:
@@ -119,13 +119,8 @@ def main() -> None:
     ap.add_argument("--save-dir", type=Path, help="write each fused mesh here (the data's frame)")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
-    meta = load_transforms(a.scene)
-    synth = meta["sugar2d_synth"]
-    frame_of = {Path(f["file_path"]).stem: f for f in meta["frames"]}
-
-    pipeline = load_pipeline(a.load_config)
+    meta, synth, frame_of, pipeline, transform, scale = load_trained_scene(a.load_config, a.scene)
     dataset = pipeline.datamanager.train_dataset
-    transform, scale = data_frame(pipeline)
     cameras = dataset.cameras.to(pipeline.device)
     cfg = pipeline.model.config.mesh
     settings = tsdf_settings(cameras, cfg)

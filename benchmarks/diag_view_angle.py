@@ -33,9 +33,9 @@ from scipy.ndimage import binary_erosion
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sugar2d_method.eval.object_crop import ObjectRegion, compare_in_region, object_centre, pixel_footprint  # noqa: E402
-from sugar2d_method.eval.oracle import load_transforms, true_camera  # noqa: E402
+from sugar2d_method.eval.oracle import true_camera  # noqa: E402
 from sugar2d_method.frames import pixel_rays  # noqa: E402
-from trained_run import data_frame, load_pipeline  # noqa: E402
+from trained_run import load_trained_scene  # noqa: E402
 
 COS_BINS = np.array([0.0, 0.1, 0.2, 0.3, 0.5, 0.7, 1.0 + 1e-6])
 
@@ -52,13 +52,8 @@ def main() -> None:
     ap.add_argument("--tiers", nargs="*", default=["0.5/0.75", "0.4/0.6/0.8"], help="fuse with the pixels above each threshold counted again")
     ap.add_argument("--json", type=Path)
     a = ap.parse_args()
-    meta = load_transforms(a.scene)
-    synth = meta["sugar2d_synth"]
-    frame_of = {Path(f["file_path"]).stem: f for f in meta["frames"]}
-
-    pipeline = load_pipeline(a.load_config)
+    meta, synth, frame_of, pipeline, transform, scale = load_trained_scene(a.load_config, a.scene)
     dataset = pipeline.datamanager.train_dataset
-    transform, scale = data_frame(pipeline)
     cameras = dataset.cameras.to(pipeline.device)
     cfg = pipeline.model.config.mesh
     views, errors = [], [[] for _ in COS_BINS[:-1]]

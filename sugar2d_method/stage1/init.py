@@ -44,7 +44,7 @@ own patch has texture (grey std ≥ `PH_MIN_STD`) and the best mean NCC reaches 
 model's `init_sweep_min_ncc`); the rest (textureless surfaces, occlusion in most neighbours) keep
 their prior depth, so nothing is dropped.
 With `drop_unconfirmed` the textured samples whose best depth the photos still reject (mean NCC below
-`PH_MIN_NCC` although at least one neighbour sees the patch) are dropped instead: most of them lie
+that threshold although at least one neighbour sees the patch) are dropped instead: most of them lie
 where the prior is worst (blurred occlusion edges, behind the object), several % of the depth off,
 and only the textureless ones, which no photo can judge, keep the prior.
 The prior's error is smooth and a few % of the depth, several pixels of parallax; the photos place a
