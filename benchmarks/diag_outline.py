@@ -75,18 +75,10 @@ def outline_counts(rendered: np.ndarray, gt: np.ndarray, mask: np.ndarray, fx: f
 
 
 def render_views(model, cameras, cfg) -> list:
-    """(median depth with alpha below the mesh's threshold zeroed, rgb uint8, K, w2c) per camera."""
-    from sugar2d_method.mesh.extract import camera_matrices
+    """The mesh extraction's views of every camera (`mesh.extract.rendered_views`), kept in memory."""
+    from sugar2d_method.mesh.extract import rendered_views
 
-    views = []
-    for idx in range(len(cameras)):
-        with torch.no_grad():
-            out = model.get_outputs_for_camera(cameras[idx : idx + 1])
-        depth = out["depth"][..., 0].float().cpu().numpy().copy()
-        depth[(out["accumulation"][..., 0].cpu().numpy() < cfg.alpha_threshold) | ~np.isfinite(depth)] = 0.0
-        rgb = (out["rgb"].clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
-        views.append((depth, rgb, *camera_matrices(cameras, idx)))
-    return views
+    return list(rendered_views(model, cameras, cfg))
 
 
 def sharpened_views(model, cameras, cfg, power: float) -> list:
