@@ -9,8 +9,8 @@ import torch
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
 from sugar2d_method.stage1.curvature import normal_curvature
-from sugar2d_method.stage1.init import (EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
-                                        photometric_correction, photometric_search, prior_init,
+from sugar2d_method.stage1.init import (EDGE_JUMP, EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
+                                        neighbour_correction, photometric_correction, photometric_search, prior_init,
                                         quats_from_normals, sample_centre_pixels, sample_curvature_pixels)
 from tests.helpers import look_at_c2w_gl, sphere_on_a_wall, sphere_view
 
@@ -255,6 +255,51 @@ def test_a_stricter_sweep_moves_only_the_samples_whose_match_reaches_its_ncc():
     with pytest.raises(ValueError, match="init_sweep_min_ncc: expected a mean NCC in"):
         prior_init(views, np.zeros((0, 3)), np.zeros((0, 3)), per_image=10, max_points=100, use_depth=True,
                    use_normals=False, correction="photometric", sweep_min_ncc=1.5)
+
+
+def test_unmoved_samples_take_the_correction_of_the_moved_samples_beside_them():
+    """A textureless disc on the textured ground (plain in every view): its samples keep the prior's
+    smooth error unless they take the correction of the moved samples around them; nothing else changes."""
+    from scipy.ndimage import maximum_filter
+
+    views = _textured_plane_ring(np.random.default_rng(9))
+    for view in views:
+        x, y = np.meshgrid(np.arange(80) + 0.5, np.arange(60) + 0.5)
+        rays = np.stack([x, y, np.ones_like(x)], -1) @ np.linalg.inv(view.K).T @ view.c2w[:3, :3].T
+        hit = view.c2w[:3, 3] + rays * (-view.c2w[2, 3] / rays[..., 2])[..., None]  # on the plane z = 0
+        view.image[np.linalg.norm(hit[..., :2], axis=-1) < 0.6] = 0.5
+    rows, cols = [a.ravel() for a in np.mgrid[2:58:2, 2:78:2]]
+    flat = (maximum_filter(np.abs(views[0].image[..., 0] - 0.5), size=7) == 0)[rows, cols]  # no texture in the 7x7 patch
+    kept = photometric_correction(views, 0, rows, cols)
+    filled = photometric_correction(views, 0, rows, cols, fill="neighbours")
+    np.testing.assert_array_equal(kept[flat], 1.0)
+    moved = kept != 1.0
+    np.testing.assert_array_equal(filled[moved], kept[moved])
+    world = backproject(views[0], rows, cols)[0]
+    camera = views[0].c2w[:3, 3]
+    height = lambda f: np.abs((camera + f[:, None] * (world - camera))[:, 2])  # noqa: E731  (distance to the plane)
+    reached = flat & (filled != 1.0)
+    assert reached.sum() > 0.5 * flat.sum()  # the patch's inner samples lie within LOCAL_RADIUS of moved ones
+    assert np.median(height(filled)[reached]) < np.median(height(kept)[reached]) / 3
+    with pytest.raises(ValueError, match="init_sweep_fill: expected 'prior' or 'neighbours'"):
+        photometric_correction(views, 0, rows, cols, fill="sfm")
+
+
+def test_the_neighbours_correction_stays_on_the_samples_own_surface():
+    """Moved samples on a near surface (depth 1, factor 1.05) correct the unmoved ones on it, not those
+    on a surface behind it (depth 1.5) or farther than LOCAL_RADIUS away."""
+    depth = np.ones((60, 80), np.float32)
+    depth[:, 40:] = 1.5
+    rows, cols = [a.ravel() for a in np.mgrid[0:60:2, 0:80:2]]
+    anchors = (cols < 40) & (rows < 30)
+    factor = np.where(anchors, 1.05, 0.7)  # the unmoved samples' own factors must not count
+    out = neighbour_correction(depth, rows, cols, anchors, factor)
+    near = ~anchors & (cols < 40) & (rows <= 32)  # 2-4 px below the nearest moved samples
+    np.testing.assert_allclose(out[near], 1.05)
+    np.testing.assert_array_equal(out[cols >= 40], 1.0)  # behind the jump (log 1.5 > EDGE_JUMP)
+    np.testing.assert_array_equal(out[rows > 30 + LOCAL_RADIUS * 80], 1.0)
+    assert np.log(1.5) > EDGE_JUMP
+    np.testing.assert_array_equal(neighbour_correction(depth, rows, cols, np.zeros_like(anchors), factor), 1.0)
 
 
 def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface():

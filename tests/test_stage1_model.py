@@ -313,7 +313,8 @@ def test_the_views_window_can_be_a_fraction_of_a_pass():
         interval(0.0, 1000)
 
 
-@pytest.mark.parametrize("option", [{"init_drop_unconfirmed": True}, {"init_sweep_surface": "chord"}, {"init_sweep_min_ncc": 0.7}])
+@pytest.mark.parametrize("option", [{"init_drop_unconfirmed": True}, {"init_sweep_surface": "chord"}, {"init_sweep_min_ncc": 0.7},
+                                    {"init_sweep_fill": "neighbours"}])
 def test_the_plane_sweep_options_need_the_photometric_correction(option):
     name = next(iter(option))
     with pytest.raises(ValueError, match=f"{name}: needs init_depth_correction 'photometric'"):

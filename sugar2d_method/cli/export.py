@@ -88,6 +88,9 @@ def export_mesh(cmd: MeshExport) -> Path:
     if cmd.extraction.keep_seen is None:  # as the run's own stage-1 mesh
         run = pipeline.model.config
         cmd.extraction.keep_seen = bool(run.keep_seen if refined else run.mesh.keep_seen)
+    if cmd.extraction.border is None and not refined:  # as the run's own stage-1 mesh
+        cmd.extraction.border = pipeline.model.config.mesh.border
+        cmd.extraction.border_min_views = pipeline.model.config.mesh.border_min_views
     note = resolve(sel, geometry)[1]
     if note:
         print(f"sugar2d-export: {note}")

@@ -3,7 +3,8 @@ training cameras, mask, fuse into a TSDF (`tsdf.py`), marching cubes, clean-up (
 optionally keep only the object (`object_select.py`: crop radius/box, ground removal, face budget).
 
 Views are rendered and integrated one at a time (a generator feeds the fusion), so memory does not
-grow with the number of views (2DGS keeps every rendered map in RAM). Depth is zeroed where the
+grow with the number of views (2DGS keeps every rendered map in RAM), except with `border`, whose
+check of the border pixels against the other views holds them all (`border.py`). Depth is zeroed where the
 rendered alpha is below `alpha_threshold` (GOF/RaDe-GS; 2DGS does not) and outside the scene's masks.
 Works for any nerfstudio model whose `get_outputs_for_camera` returns `rgb` and a z-depth: sugar2d
 returns `depth` (median) and `expected_depth`; other splat models (splatfacto) only `depth`.
@@ -22,11 +23,10 @@ from nerfstudio.cameras.cameras import Cameras
 
 from sugar2d_method.frames import FLIP_YZ, to_original_frame
 
+from .border import View, drop_unconfirmed_border
 from .cleanup import SeenBy, ViewCamera, keep_largest_components
 from .object_select import CaptureGeometry, ObjectSelectConfig, select_object
 from .tsdf import TSDFConfig, TSDFSettings, fuse, resolve_settings
-
-View = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # depth [H,W], rgb uint8 [H,W,3], K, w2c (OpenCV)
 
 
 @dataclass
@@ -42,6 +42,8 @@ class MeshExtractionConfig:
     components: int = 1  # keep this many largest connected components (2DGS DTU: num_cluster 1)
     keep_seen: Optional[bool] = None  # also keep the smaller components (min_triangles+) a training view sees, not hidden shells (cleanup.py; not in 2DGS); None: off in a run, the run's own in sugar2d-export
     min_triangles: int = 50  # and never components smaller than this (2DGS post_process_mesh)
+    border: Optional[float] = None  # depth within this fraction of the image's shorter side from its edge is fused only where border_min_views views agree (border.py; not in 2DGS); None: off in a run, the run's own in sugar2d-export; 0 = off
+    border_min_views: int = 5  # ... the view itself and the other views whose rendered depth agrees within the TSDF truncation
     select: ObjectSelectConfig = field(default_factory=ObjectSelectConfig)  # object-only crop / ground removal / face budget
 
 
@@ -98,7 +100,8 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
     """TSDF-fuse streamed views, keep the largest component(s), then the object selection of
     `cfg.select` (`geometry`: the cameras' focus and up, needed by its radius and ground removal;
     `to_data_frame`: vertices to the data's frame, for its box). With `cfg.keep_seen` the views'
-    cameras decide which smaller components stay."""
+    cameras decide which smaller components stay; with `cfg.border` the views are held in memory and
+    their border depth that few views confirm is left out (`border.py`)."""
     cameras: list[ViewCamera] = []
 
     def recorded(views: Iterator[View]) -> Iterator[View]:
@@ -106,6 +109,8 @@ def fuse_and_clean(views: Iterator[View], settings: TSDFSettings, cfg: MeshExtra
             cameras.append((view[2], view[3], *view[0].shape))
             yield view
 
+    if cfg.border:
+        views = iter(drop_unconfirmed_border(list(views), cfg.border, cfg.border_min_views, settings.sdf_trunc))
     mesh = fuse(recorded(views), settings)
     return clean_and_select(mesh, cfg, SeenBy(cameras) if cfg.keep_seen else None, geometry, to_data_frame)
 

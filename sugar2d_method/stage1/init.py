@@ -50,6 +50,14 @@ and only the textureless ones, which no photo can judge, keep the prior.
 The prior's error is smooth and a few % of the depth, several pixels of parallax; the photos place a
 textured sample to a fraction of a pixel.
 
+With `fill="neighbours"` (not in the paper) the samples the photos do not move (no texture, too few
+neighbours, a mean NCC below the threshold; not those `drop_unconfirmed` drops) take the correction
+of the moved samples around them instead of keeping the prior's own depth: the median log depth factor
+of the `LOCAL_K` moved samples of the same view nearest in the image, within `LOCAL_RADIUS` × the image
+width and on the same surface (prior depth within `EDGE_JUMP` in log depth), at least 3 of them, as
+the sfm-local correction does with SfM points; samples without such a neighbourhood keep the prior.
+The prior's error is smooth, so the moved samples beside a sample measure its error too.
+
 A plane is the surface's tangent only at the sample: on a curved surface the patch's outer pixels lie
 behind it (on a convex object), so the best plane sits about <r²>H/2 behind the surface at the sample
 (r the patch offsets, H the mean curvature), most of all near the silhouette, where the surface turns
@@ -294,14 +302,44 @@ def _grey(view: PriorView):
 
 def photometric_correction(views: Sequence[PriorView], index: int, rows: np.ndarray, cols: np.ndarray,
                            surface: str = "plane", drop_unconfirmed: bool = False,
-                           min_ncc: float = PH_MIN_NCC) -> np.ndarray:
+                           min_ncc: float = PH_MIN_NCC, fill: str = "prior") -> np.ndarray:
     """Per-sample depth factor [n] of the photometric correction of view `index`'s samples at pixels
-    (rows, cols) (see the module docstring); 1 where the photos do not decide (mean NCC below
-    `min_ncc`), NaN (drop) where `drop_unconfirmed` and the photos reject a textured sample."""
+    (rows, cols) (see the module docstring); where the photos do not decide (mean NCC below `min_ncc`)
+    1 (`fill` "prior") or the moved neighbours' correction (`fill` "neighbours"), NaN (drop) where
+    `drop_unconfirmed` and the photos reject a textured sample."""
+    if fill not in ("prior", "neighbours"):
+        raise ValueError(f"init_sweep_fill: expected 'prior' or 'neighbours', got {fill!r}")
     factor, score = photometric_search(views, index, rows, cols, surface)
-    out = np.where(score >= min_ncc, factor, 1.0)
+    moved = score >= min_ncc
+    out = np.where(moved, factor, 1.0)
+    if fill == "neighbours":
+        out[~moved] = neighbour_correction(views[index].depth, rows, cols, moved, factor)[~moved]
     if drop_unconfirmed:
-        out[(score > -1.0) & (score < min_ncc)] = np.nan
+        out[(score > -1.0) & ~moved] = np.nan
+    return out
+
+
+def neighbour_correction(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray, anchors: np.ndarray,
+                         factor: np.ndarray) -> np.ndarray:
+    """Per-sample depth factor [n] from the `anchors` [n] (bool) samples' `factor`s around it: the median
+    log factor of the `LOCAL_K` nearest anchors in the image within `LOCAL_RADIUS` × the width whose prior
+    `depth` lies within `EDGE_JUMP` in log depth of the sample's, at least 3; 1 where fewer are."""
+    from scipy.spatial import cKDTree
+
+    out = np.ones(len(rows))
+    if anchors.sum() < 3:
+        return out
+    k = min(LOCAL_K, int(anchors.sum()))
+    pix = np.stack([cols + 0.5, rows + 0.5], 1).astype(np.float64)
+    dist, idx = cKDTree(pix[anchors]).query(pix, k=k)
+    dist, idx = dist.reshape(len(rows), k), idx.reshape(len(rows), k)
+    d = depth[rows, cols].astype(np.float64)
+    d_anchor = d[anchors][idx]
+    same = (d[:, None] > 0) & (np.abs(np.log(np.maximum(d_anchor, 1e-12) / np.maximum(d[:, None], 1e-12))) <= EDGE_JUMP)
+    near = np.where((dist <= LOCAL_RADIUS * depth.shape[1]) & same, np.log(factor[anchors])[idx], np.nan)
+    enough = np.isfinite(near).sum(1) >= 3
+    if enough.any():
+        out[enough] = np.exp(np.nanmedian(near[enough], axis=1))
     return out
 
 
@@ -443,11 +481,13 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                max_points: int, use_depth: bool, use_normals: bool, seed: int = 0,
                correction: str = "none", skip_depth_edges: bool = False,
                drop_unconfirmed: bool = False, sweep_surface: str = "plane",
-               weighting: str = "centre", sweep_min_ncc: float = PH_MIN_NCC) -> InitPoints:
+               weighting: str = "centre", sweep_min_ncc: float = PH_MIN_NCC,
+               sweep_fill: str = "prior") -> InitPoints:
     """The paper's initial point set (SfM + depth-prior samples), see the module docstring;
     `correction` "none" (paper), "sfm-local", "multiview" or "photometric" (its patch on `sweep_surface`
-    "plane" or "chord", a sample moving where its mean NCC reaches `sweep_min_ncc`; with
-    `drop_unconfirmed`, the textured samples the photos reject are dropped);
+    "plane" or "chord", a sample moving where its mean NCC reaches `sweep_min_ncc`, the others keeping
+    the prior depth or taking their moved neighbours' correction, `sweep_fill` "prior" or "neighbours";
+    with `drop_unconfirmed`, the textured samples the photos reject are dropped);
     `skip_depth_edges` draws no sample near a jump of the prior depth; `weighting` "centre" (paper)
     or "curvature" (the centred weights times the prior normals' curvature term)."""
     if correction not in ("none", "sfm-local", "multiview", "photometric"):
@@ -455,6 +495,8 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                          f"got {correction!r}")
     if not 0.0 < sweep_min_ncc <= 1.0:
         raise ValueError(f"init_sweep_min_ncc: expected a mean NCC in (0, 1], got {sweep_min_ncc}")
+    if sweep_fill not in ("prior", "neighbours"):
+        raise ValueError(f"init_sweep_fill: expected 'prior' or 'neighbours', got {sweep_fill!r}")
     if weighting not in ("centre", "curvature"):
         raise ValueError(f"init_sample_weighting: expected 'centre' or 'curvature', got {weighting!r}")
     rng = np.random.default_rng(seed)
@@ -485,7 +527,8 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
         elif correction == "multiview" and len(views) > 1:
             factor = multiview_correction(views, index, p)
         elif correction == "photometric" and len(views) > 1:
-            factor = photometric_correction(views, index, r, c, sweep_surface, drop_unconfirmed, sweep_min_ncc)
+            factor = photometric_correction(views, index, r, c, sweep_surface, drop_unconfirmed, sweep_min_ncc,
+                                            sweep_fill)
         if factor is not None:
             keep = np.isfinite(factor)
             r, c, p, n, factor = r[keep], c[keep], p[keep], n[keep], factor[keep]

@@ -62,6 +62,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_depth_correction: Literal["none", "sfm-local", "multiview", "photometric"] = "none"  # not in the paper: correct each depth sample by its SfM neighbours in that view, the other views' prior depths, or the photos (plane sweep; stage1/init.py)
     init_drop_unconfirmed: bool = False  # not in the paper: init_depth_correction photometric drops the textured samples the photos reject instead of keeping their prior depth (stage1/init.py)
     init_sweep_min_ncc: float = PH_MIN_NCC  # not in the paper: init_depth_correction photometric moves a sample only where the mean NCC of its best neighbours reaches this (stage1/init.py)
+    init_sweep_fill: Literal["prior", "neighbours"] = "prior"  # not in the paper: init_depth_correction photometric's unmoved samples keep the prior depth, or take the correction of the moved samples beside them (stage1/init.py)
     init_sweep_surface: Literal["plane", "chord"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, or following the prior normals' curvature (chords; stage1/init.py)
     init_sample_weighting: Literal["centre", "curvature"] = "centre"  # paper §2.1: centre-weighted depth samples; "curvature" (not in the paper) also weights them by the prior normals' curvature (stage1/init.py)
     init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
@@ -134,7 +135,8 @@ class Sugar2DModel(Model):
                              f"training views, got {self.config.densify_window_passes}")
         for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
                            ("init_sweep_surface", self.config.init_sweep_surface != "plane"),
-                           ("init_sweep_min_ncc", self.config.init_sweep_min_ncc != PH_MIN_NCC)):
+                           ("init_sweep_min_ncc", self.config.init_sweep_min_ncc != PH_MIN_NCC),
+                           ("init_sweep_fill", self.config.init_sweep_fill != "prior")):
             if used and self.config.init_depth_correction != "photometric":
                 raise ValueError(f"pipeline.model.{name}: needs init_depth_correction 'photometric' "
                                  f"(got {self.config.init_depth_correction!r})")
@@ -216,7 +218,8 @@ class Sugar2DModel(Model):
                           drop_unconfirmed=self.config.init_drop_unconfirmed,
                           sweep_surface=self.config.init_sweep_surface,
                           weighting=self.config.init_sample_weighting,
-                          sweep_min_ncc=self.config.init_sweep_min_ncc)
+                          sweep_min_ncc=self.config.init_sweep_min_ncc,
+                          sweep_fill=self.config.init_sweep_fill)
         if len(init.means) < 4 and "prior_views" in metadata and provider is None:
             # inference mode (no images loaded): the checkpoint replaces these placeholders
             return InitPoints(np.random.default_rng(0).normal(size=(4, 3)), np.full((4, 3), 0.5), None)
