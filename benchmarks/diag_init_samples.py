@@ -12,6 +12,7 @@ scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
       [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord] [--drop-unconfirmed]
+      [--sweep-fill prior|neighbours]
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ def _drawable(view: PriorView, skip_depth_edges: bool) -> np.ndarray:
 
 def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.ndarray], sfm: np.ndarray,
                   correction: str, per_image: int, skip_depth_edges: bool, surface: str,
-                  drop_unconfirmed: bool) -> dict:
+                  drop_unconfirmed: bool, fill: str = "prior") -> dict:
     rng = np.random.default_rng(0)
     errors, on_object, interior, fxs, drawn, kept, moved = [], [], [], [], 0, 0, 0
     start = time.time()
@@ -85,7 +86,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
         if correction == "multiview":
             factor = init.multiview_correction(views, i, init.backproject(view, rows, cols)[0])
         elif correction == "photometric":
-            factor = init.photometric_correction(views, i, rows, cols, surface, drop_unconfirmed)
+            factor = init.photometric_correction(views, i, rows, cols, surface, drop_unconfirmed, fill=fill)
         elif correction == "sfm-local":
             factor = init.local_correction(view, sfm, rows, cols)
         else:
@@ -97,7 +98,7 @@ def sample_errors(views: list[PriorView], gts: list[np.ndarray], masks: list[np.
         interior.append(binary_erosion(masks[i], iterations=EDGE_BAND_PX)[rows[keep], cols[keep]])
         fxs.append(np.full(int(keep.sum()), view.K[0, 0]))
     e, obj, inner, fx = (np.concatenate(a) for a in (errors, on_object, interior, fxs))
-    out = {"correction": correction, "sweep_surface": surface, "drop_unconfirmed": drop_unconfirmed, "skip_depth_edges": skip_depth_edges, "samples": drawn, "dropped": drawn - kept, "moved": moved,
+    out = {"correction": correction, "sweep_surface": surface, "sweep_fill": fill, "drop_unconfirmed": drop_unconfirmed, "skip_depth_edges": skip_depth_edges, "samples": drawn, "dropped": drawn - kept, "moved": moved,
            "on_gt_sky": int((~np.isfinite(e)).sum()), **_stats(e, fx)}
     if obj.any():
         out["object"] = {"samples": int(obj.sum()), **_stats(e[obj], fx[obj])}
@@ -147,12 +148,13 @@ def main() -> None:
     ap.add_argument("--sweep-surface", choices=["plane", "chord"], default="plane",
                     help="the photometric correction's patch surface, as init-sweep-surface")
     ap.add_argument("--drop-unconfirmed", action="store_true", help="as init-drop-unconfirmed does")
+    ap.add_argument("--sweep-fill", choices=["prior", "neighbours"], default="prior", help="as init-sweep-fill does")
     args = ap.parse_args()
     views, gts, masks = scene_views(args.scene)
     sfm = np.asarray(o3d.io.read_point_cloud(str(args.scene / "sparse_pc.ply")).points)
     for correction in args.corrections:
         print(json.dumps(sample_errors(views, gts, masks, sfm, correction, args.per_image, args.skip_depth_edges,
-                                        args.sweep_surface, args.drop_unconfirmed)), flush=True)
+                                        args.sweep_surface, args.drop_unconfirmed, args.sweep_fill)), flush=True)
     if args.ncc_thresholds:
         for row in photometric_sweep(views, gts, masks, args.per_image, args.ncc_thresholds, args.skip_depth_edges,
                                       args.sweep_surface):

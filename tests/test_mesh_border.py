@@ -82,3 +82,19 @@ def test_the_fused_ground_has_no_lip_with_the_border_check():
     assert vertices[None][:, 2].max() > 0.05  # the lip along view 0's left edge
     assert np.abs(vertices[0.1][:, 2]).max() < 0.01  # a flat ground ...
     assert vertices[0.1][:, 0].min() < -2.6  # ... that still reaches as far as view 0's inner pixels see
+
+
+def test_the_export_follows_the_runs_border_unless_told():
+    from sugar2d_method.cli.export import follow_run
+    from sugar2d_method.stage1.model import Sugar2DModelConfig
+
+    run = Sugar2DModelConfig(mesh=MeshExtractionConfig(border=0.08, border_min_views=4))
+    unset = MeshExtractionConfig()
+    follow_run(unset, run, refined=False)
+    assert (unset.border, unset.border_min_views) == (0.08, 4)
+    told = MeshExtractionConfig(border=0.0)
+    follow_run(told, run, refined=False)
+    assert told.border == 0.0
+    plain = MeshExtractionConfig()
+    follow_run(plain, Sugar2DModelConfig(), refined=False)
+    assert not plain.border  # 2DGS's fusion: no border check

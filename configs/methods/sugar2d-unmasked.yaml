@@ -28,8 +28,16 @@
 # object Chamfer +2% on both (within the seeds' spread, higher on both seed-1
 # runs); the cow's ground 19% rougher, the bunny's 7% flatter; 8% fewer surfels. On a held-out scene
 # (a bone on the ground, one seed) neutral: offset 0.01 px smaller, Chamfer +1%.
+# The mesh leaves out the border depth that fewer than 5 views confirm (within 8% of the image's shorter
+# side of its edge; RESULTS, realistic scenes: the lip at the edge of the seen ground): where the ground
+# runs out of the pictures, the strip seen only near one or two images' borders came out as a raised lip,
+# which held half or more of the ground's squared height. Over three scenes and two seeds each, the same
+# trained runs fused both ways: the ground 29-63% flatter (0.0045-0.0067 against 0.0080-0.0126; fusing
+# the same run twice differs by about 5%), the object's Chamfer within 1.5%, the bunny's completeness
+# 2-2.5% worse and its F@1% 0.001-0.002 lower (seen only at the bottom of few views), the cow's and the
+# bone's the same.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower)."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -39,6 +47,7 @@ overrides:
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
   pipeline.model.mesh.keep_seen: true
+  pipeline.model.mesh.border: 0.08
   pipeline.model.position_lr_decay: cut
   pipeline.model.density.reset_scale_hold: 100
   pipeline.model.densify_window_passes: 0.5

@@ -42,6 +42,16 @@ class GaussiansExport:
     output_dir: Path
 
 
+def follow_run(extraction: MeshExtractionConfig, run, refined: bool) -> None:
+    """The extraction options left unset (None) as the run's own mesh had them: `keep_seen` (the
+    stage-1 mesh's, or the refined run's), `border` and its `border_min_views` (a stage-1 run's)."""
+    if extraction.keep_seen is None:
+        extraction.keep_seen = bool(run.keep_seen if refined else run.mesh.keep_seen)
+    if extraction.border is None and not refined:
+        extraction.border = run.mesh.border
+        extraction.border_min_views = run.mesh.border_min_views
+
+
 def _load(config: Path):
     from nerfstudio.utils.eval_utils import eval_setup
 
@@ -85,12 +95,7 @@ def export_mesh(cmd: MeshExport) -> Path:
 
     cameras = pipeline.datamanager.train_dataset.cameras
     geometry = CaptureGeometry.from_cameras(opencv_c2ws(cameras))
-    if cmd.extraction.keep_seen is None:  # as the run's own stage-1 mesh
-        run = pipeline.model.config
-        cmd.extraction.keep_seen = bool(run.keep_seen if refined else run.mesh.keep_seen)
-    if cmd.extraction.border is None and not refined:  # as the run's own stage-1 mesh
-        cmd.extraction.border = pipeline.model.config.mesh.border
-        cmd.extraction.border_min_views = pipeline.model.config.mesh.border_min_views
+    follow_run(cmd.extraction, pipeline.model.config, refined)
     note = resolve(sel, geometry)[1]
     if note:
         print(f"sugar2d-export: {note}")

@@ -86,9 +86,9 @@ class Flatness:
         return {"ground_rms": self.rms, "ground_rms_rel": self.rms_rel, "ground_samples": self.samples}
 
 
-def ground_flatness(vertices: np.ndarray, faces: np.ndarray, region: ObjectRegion, samples: int = 200000,
-                    seed: int = 0) -> Flatness:
-    """Height rms of the mesh's ground in the ring around the object (see the module docstring)."""
+def ring_heights(vertices: np.ndarray, faces: np.ndarray, region: ObjectRegion, samples: int = 200000,
+                 seed: int = 0) -> np.ndarray:
+    """Heights above the ground [n] of the mesh's samples on the flatness ring (see the module docstring)."""
     if region.ground_y is None:
         raise ValueError("ground flatness: the scene has no ground")
     pts, _ = sample_surface(vertices, faces, samples, np.random.default_rng(seed))
@@ -97,10 +97,17 @@ def ground_flatness(vertices: np.ndarray, faces: np.ndarray, region: ObjectRegio
     r = np.linalg.norm(pts[:, [0, 2]] - centre[[0, 2]], axis=1)
     height = pts[:, 1] - region.ground_y
     keep = (r >= RING[0] * half) & (r <= RING[1] * half) & (np.abs(height) <= SLAB * region.diagonal)
-    if not keep.any():
+    return height[keep]
+
+
+def ground_flatness(vertices: np.ndarray, faces: np.ndarray, region: ObjectRegion, samples: int = 200000,
+                    seed: int = 0) -> Flatness:
+    """Height rms of the mesh's ground in the ring around the object (see the module docstring)."""
+    height = ring_heights(vertices, faces, region, samples, seed)
+    if not len(height):
         return Flatness(float("nan"), float("nan"), 0)
-    rms = float(np.sqrt(np.mean(height[keep] ** 2)))
-    return Flatness(rms, rms / region.diagonal, int(keep.sum()))
+    rms = float(np.sqrt(np.mean(height ** 2)))
+    return Flatness(rms, rms / region.diagonal, len(height))
 
 
 def compare_in_region(gt_v: np.ndarray, gt_f: np.ndarray, pred_v: np.ndarray, pred_f: np.ndarray,
