@@ -67,9 +67,9 @@ def test_unconfirmed_border_depth_is_dropped_and_the_rest_kept():
     for kept, view in zip(out[1:], views[1:]):  # the others: their inner pixels as they were
         np.testing.assert_array_equal(kept[0][~band], view[0][~band])
     assert drop_unconfirmed_border(views, 0.0, 3, tol=0.05)[0][0] is views[0][0]
-    with pytest.raises(ValueError, match="mesh border: expected a fraction"):
+    with pytest.raises(ValueError, match="mesh.border: expected a fraction"):
         drop_unconfirmed_border(views, 0.5, 3, tol=0.05)
-    with pytest.raises(ValueError, match="border_min_views: expected at least 1"):
+    with pytest.raises(ValueError, match="mesh.border_min_views: expected at least 1"):
         drop_unconfirmed_border(views, 0.1, 0, tol=0.05)
 
 
@@ -98,3 +98,15 @@ def test_the_export_follows_the_runs_border_unless_told():
     plain = MeshExtractionConfig()
     follow_run(plain, Sugar2DModelConfig(), refined=False)
     assert not plain.border  # 2DGS's fusion: no border check
+
+
+def test_a_bad_border_is_refused_before_training():
+    import torch
+    from nerfstudio.data.scene_box import SceneBox
+
+    from sugar2d_method.stage1.model import Sugar2DModelConfig
+
+    with pytest.raises(ValueError, match="mesh.border: expected a fraction"):
+        Sugar2DModelConfig(mesh=MeshExtractionConfig(border=0.6)).setup(
+            scene_box=SceneBox(torch.tensor([[-1.0] * 3, [1.0] * 3])), num_train_data=1,
+            metadata={"prior_views": lambda: []}, seed_points=(torch.zeros(10, 3), torch.zeros(10, 3)))

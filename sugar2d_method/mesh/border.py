@@ -56,13 +56,18 @@ def agreeing_views(views: Sequence[View], index: int, rows: np.ndarray, cols: np
     return count
 
 
+def check_border(border: float, min_views: int) -> None:
+    """A one-line error unless `border` is a fraction in [0, 0.5) and `min_views` at least 1."""
+    if not 0.0 <= border < 0.5:
+        raise ValueError(f"mesh.border: expected a fraction of the image's shorter side in [0, 0.5), got {border}")
+    if min_views < 1:
+        raise ValueError(f"mesh.border_min_views: expected at least 1 view, got {min_views}")
+
+
 def drop_unconfirmed_border(views: Sequence[View], border: float, min_views: int, tol: float) -> list[View]:
     """The views with the depth of their border pixels that fewer than `min_views` views (the view
     itself included) agree with set to 0 (no depth: not fused); `views` are not modified."""
-    if not 0.0 <= border < 0.5:
-        raise ValueError(f"mesh border: expected a fraction of the image's shorter side in [0, 0.5), got {border}")
-    if min_views < 1:
-        raise ValueError(f"mesh border_min_views: expected at least 1 view, got {min_views}")
+    check_border(border, min_views)
     if border == 0.0 or min_views == 1:
         return list(views)
     out = []

@@ -28,6 +28,7 @@ from torch import Tensor, nn
 
 from rasterizer_cuda import normal_from_depth, rasterize_surfels
 from sugar2d_method.frames import FLIP_YZ
+from sugar2d_method.mesh.border import check_border
 from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
@@ -133,6 +134,8 @@ class Sugar2DModel(Model):
         if not self.config.densify_window_passes > 0:
             raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
                              f"training views, got {self.config.densify_window_passes}")
+        if self.config.mesh.border is not None:  # refused now, not after training
+            check_border(self.config.mesh.border, self.config.mesh.border_min_views)
         for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
                            ("init_sweep_surface", self.config.init_sweep_surface != "plane"),
                            ("init_sweep_min_ncc", self.config.init_sweep_min_ncc != PH_MIN_NCC),
