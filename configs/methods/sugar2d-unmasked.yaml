@@ -36,14 +36,20 @@
 # the same run twice differs by about 5%), the object's Chamfer within 1.5%, the bunny's completeness
 # 2-2.5% worse and its F@1% 0.001-0.002 lower (seen only at the bottom of few views), the cow's and the
 # bone's the same.
+# The plane sweep's unmoved samples take the correction of the moved samples beside them
+# (`init-sweep-fill neighbours`; RESULTS, realistic scenes: filling the sweep's unmoved samples): with
+# the lip gone, the ground is 0.0035 / 0.0036 on the bunny over two seeds (0.0051 / 0.0070 without)
+# and 0.0049 on the held-out bone (0.0058 / 0.0061), 0.0048 on the cow (0.0045 / 0.0045); the
+# objects within the seeds' spread, the offset 0.010-0.015 px smaller on the cow and the bunny.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh, the sweep's unmoved samples corrected by their moved neighbours."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
   pipeline.model.layer_tolerance_px: 6.0
   pipeline.model.layer_anchor: median
   pipeline.model.init_depth_correction: photometric
+  pipeline.model.init_sweep_fill: neighbours
   pipeline.model.background_mode: sky
   pipeline.model.lambda_sky_alpha: 0.05  # Street Gaussians' sky opacity weight
   pipeline.model.mesh.keep_seen: true
