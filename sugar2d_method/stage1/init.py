@@ -92,7 +92,7 @@ the horizon.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -196,8 +196,6 @@ def backproject(view: PriorView, rows: np.ndarray, cols: np.ndarray) -> tuple[np
 def local_correction(view: PriorView, sfm_xyz: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
     """Per-sample depth factor [n] of the sfm-local correction (see the module docstring); 1 where a
     sample has fewer than 3 agreeing SfM neighbours."""
-    from scipy.spatial import cKDTree
-
     h, w = view.depth.shape
     w2c = np.linalg.inv(view.c2w)
     cam = sfm_xyz @ w2c[:3, :3].T + w2c[:3, 3]
@@ -210,17 +208,30 @@ def local_correction(view: PriorView, sfm_xyz: np.ndarray, rows: np.ndarray, col
     ok = d > 0
     log_ratio = np.log(z[ok] / d[ok])
     agree = np.abs(log_ratio) < LOCAL_AGREE
-    factor = np.ones(len(rows))
-    if agree.sum() < 3:
-        return factor
-    tree = cKDTree(np.stack([u[ok][agree], v[ok][agree]], 1))
-    k = min(LOCAL_K, int(agree.sum()))
-    dist, idx = tree.query(np.stack([cols + 0.5, rows + 0.5], 1), k=k)
-    near = np.where(dist <= LOCAL_RADIUS * w, log_ratio[agree][idx], np.nan)
+    return local_median_factor(np.stack([u[ok][agree], v[ok][agree]], 1), log_ratio[agree],
+                               np.stack([cols + 0.5, rows + 0.5], 1), LOCAL_RADIUS * w)
+
+
+def local_median_factor(anchor_pix: np.ndarray, anchor_log: np.ndarray, query_pix: np.ndarray, radius: float,
+                        agrees: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> np.ndarray:
+    """Per query pixel [n]: exp of the median `anchor_log` of the `LOCAL_K` anchors nearest it in the
+    image within `radius` pixels (and where `agrees(idx)` [n,k] holds), at least 3 of them; 1 where
+    fewer are."""
+    from scipy.spatial import cKDTree
+
+    out = np.ones(len(query_pix))
+    if len(anchor_pix) < 3:
+        return out
+    k = min(LOCAL_K, len(anchor_pix))
+    dist, idx = cKDTree(anchor_pix).query(query_pix, k=k)
+    use = dist <= radius
+    if agrees is not None:
+        use &= agrees(idx)
+    near = np.where(use, anchor_log[idx], np.nan)
     enough = np.isfinite(near).sum(1) >= 3
     if enough.any():
-        factor[enough] = np.exp(np.nanmedian(near[enough], axis=1))
-    return factor
+        out[enough] = np.exp(np.nanmedian(near[enough], axis=1))
+    return out
 
 
 def _log_ratios(view: PriorView, points: np.ndarray) -> np.ndarray:
@@ -324,23 +335,14 @@ def neighbour_correction(depth: np.ndarray, rows: np.ndarray, cols: np.ndarray, 
     """Per-sample depth factor [n] from the `anchors` [n] (bool) samples' `factor`s around it: the median
     log factor of the `LOCAL_K` nearest anchors in the image within `LOCAL_RADIUS` × the width whose prior
     `depth` lies within `EDGE_JUMP` in log depth of the sample's, at least 3; 1 where fewer are."""
-    from scipy.spatial import cKDTree
-
-    out = np.ones(len(rows))
-    if anchors.sum() < 3:
-        return out
-    k = min(LOCAL_K, int(anchors.sum()))
     pix = np.stack([cols + 0.5, rows + 0.5], 1).astype(np.float64)
-    dist, idx = cKDTree(pix[anchors]).query(pix, k=k)
-    dist, idx = dist.reshape(len(rows), k), idx.reshape(len(rows), k)
     d = depth[rows, cols].astype(np.float64)
-    d_anchor = d[anchors][idx]
-    same = (d[:, None] > 0) & (np.abs(np.log(np.maximum(d_anchor, 1e-12) / np.maximum(d[:, None], 1e-12))) <= EDGE_JUMP)
-    near = np.where((dist <= LOCAL_RADIUS * depth.shape[1]) & same, np.log(factor[anchors])[idx], np.nan)
-    enough = np.isfinite(near).sum(1) >= 3
-    if enough.any():
-        out[enough] = np.exp(np.nanmedian(near[enough], axis=1))
-    return out
+    d_anchor = d[anchors]
+
+    def same_surface(idx: np.ndarray) -> np.ndarray:
+        return (d[:, None] > 0) & (np.abs(np.log(np.maximum(d_anchor[idx], 1e-12) / np.maximum(d[:, None], 1e-12))) <= EDGE_JUMP)
+
+    return local_median_factor(pix[anchors], np.log(factor[anchors]), pix, LOCAL_RADIUS * depth.shape[1], same_surface)
 
 
 def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
@@ -495,8 +497,6 @@ def prior_init(views: Sequence[PriorView], sfm_xyz: np.ndarray, sfm_rgb: np.ndar
                          f"got {correction!r}")
     if not 0.0 < sweep_min_ncc <= 1.0:
         raise ValueError(f"init_sweep_min_ncc: expected a mean NCC in (0, 1], got {sweep_min_ncc}")
-    if sweep_fill not in ("prior", "neighbours"):
-        raise ValueError(f"init_sweep_fill: expected 'prior' or 'neighbours', got {sweep_fill!r}")
     if weighting not in ("centre", "curvature"):
         raise ValueError(f"init_sample_weighting: expected 'centre' or 'curvature', got {weighting!r}")
     rng = np.random.default_rng(seed)
