@@ -401,3 +401,36 @@ def test_depth_normal_edge_cos_leaves_the_depth_jumps_out_of_lc():
     assert edged == pytest.approx(0.05 * float((err * weight).mean()), rel=1e-5)
     assert plain == pytest.approx(0.05 * float(err.mean()), rel=1e-5)  # the same surfels and camera
     assert edged < plain
+
+
+def test_the_multiview_term_starts_with_lc_and_reaches_the_surfels():
+    """`lambda_multiview`: the training views come from the datamanager's cache and cameras; the
+    term joins the loss at λc's start and its gradient reaches the surfel positions."""
+    from types import SimpleNamespace
+
+    from sugar2d_method.stage1.model import training_views
+
+    cameras = _cameras()
+    targets = [{**t, "image_idx": i} for i, t in enumerate(_targets(cameras))]
+    model = _model(lambda_multiview=0.15)
+    with torch.no_grad():  # opaque, so the rendering has pixels the term uses
+        model.gauss_params["opacities"].fill_(2.0)
+        model.gauss_params["scales"].add_(1.0)
+    datamanager = SimpleNamespace(train_dataset=SimpleNamespace(cameras=cameras), cached_train=targets)
+    model.training_views = training_views(datamanager, "cpu")
+    assert model.training_views.grey.shape == (3, H, W) and float(model.training_views.grey.max()) <= 1.0
+    model.train()
+    model.step = model.schedule.depth_normal_from - 1
+    middle = cameras[1:2]  # the view with two neighbours within 60 degrees (the term compares the best two)
+    assert "multiview" not in model.get_loss_dict(model.get_outputs(middle), targets[1])
+    model.step += 1
+    loss = model.get_loss_dict(model.get_outputs(middle), targets[1])["multiview"]
+    assert 0 < float(loss) <= 0.15 * 2
+    loss.backward()
+    assert float(model.gauss_params["means"].grad.abs().sum()) > 0
+
+
+@pytest.mark.parametrize("overrides", [{"lambda_multiview": -0.1}, {"lambda_multiview": 0.1, "multiview_pixels": 0}])
+def test_a_bad_multiview_setting_is_refused(overrides):
+    with pytest.raises(ValueError, match="lambda_multiview"):
+        _model(**overrides)

@@ -290,19 +290,20 @@ def multiview_correction(views: Sequence[PriorView], index: int, points: np.ndar
     return factor
 
 
-def _neighbour_views(views: Sequence[PriorView], index: int) -> list[int]:
-    """Indices of up to `PH_NEIGHBOURS` other views nearest to view `index` in optical-axis angle,
-    within `PH_MAX_ANGLE_DEG` and not at the same place."""
-    axis = views[index].c2w[:3, 2]
-    centre = views[index].c2w[:3, 3]
+def nearest_views(c2ws: Sequence[np.ndarray], index: int, count: int = PH_NEIGHBOURS,
+                  max_angle_deg: float = PH_MAX_ANGLE_DEG) -> list[int]:
+    """Indices of up to `count` other cameras (c2w [4,4], OpenCV axes) nearest to camera `index` in
+    optical-axis angle, within `max_angle_deg` and not at the same place."""
+    axis = c2ws[index][:3, 2]
+    centre = c2ws[index][:3, 3]
     scored = []
-    for j, other in enumerate(views):
-        if j == index or np.linalg.norm(other.c2w[:3, 3] - centre) < 1e-9:
+    for j, other in enumerate(c2ws):
+        if j == index or np.linalg.norm(other[:3, 3] - centre) < 1e-9:
             continue
-        angle = np.degrees(np.arccos(np.clip(axis @ other.c2w[:3, 2], -1.0, 1.0)))
-        if angle <= PH_MAX_ANGLE_DEG:
+        angle = np.degrees(np.arccos(np.clip(axis @ other[:3, 2], -1.0, 1.0)))
+        if angle <= max_angle_deg:
             scored.append((angle, j))
-    return [j for _, j in sorted(scored)[:PH_NEIGHBOURS]]
+    return [j for _, j in sorted(scored)[:count]]
 
 
 def _grey(view: PriorView):
@@ -358,7 +359,7 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
     view = views[index]
     n = len(rows)
     factor, score = np.ones(n), np.full(n, -1.0)
-    neighbours = _neighbour_views(views, index)
+    neighbours = nearest_views([v.c2w for v in views], index)
     if len(neighbours) < PH_BEST or n == 0:
         return factor, score
     h, w = view.depth.shape

@@ -36,6 +36,7 @@ from .curvature import curvature_weights, normal_curvature
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
 from .init import PH_MIN_NCC, InitPoints, knn_scales, prior_init, quats_from_normals
+from .multiview import TrainingViews, multiview_ncc_loss
 from .losses import depth_edge_weight, depth_normal_loss, distortion_loss, normal_prior_loss, opacity_entropy, photometric_loss, psnr, ssim
 from .background import loss_target, step_background, training_target, uses_random_background
 from .sky import SkyBackground, ray_directions, sky_alpha_loss, sky_labels
@@ -57,6 +58,9 @@ class Sugar2DModelConfig(ModelConfig):
     lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
     normal_prior_confidence: bool = False  # weight Ln per pixel by the prior's normal confidence κ (not in the paper)
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
+    lambda_multiview: float = 0.0  # not in 2D-SuGaR: PGSR's multi-view photometric consistency L_mvrgb (0.15 there), 1 - NCC of the rendered surface's patches in the nearest views, from λc's start (stage1/multiview.py); 0 = off
+    multiview_pixels: int = 4096  # pixels per step of the multi-view term (PGSR: every pixel)
+    multiview_surface: Literal["plane", "depth"] = "plane"  # the multi-view term's patch: on the pixel's rendered depth/normal plane (PGSR's homography), or at each patch pixel's rendered depth (stage1/multiview.py)
     depth_ratio: float = 1.0  # 2DGS surface depth = (1-r) expected + r median (DTU/TnT use 1)
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal
@@ -131,6 +135,9 @@ class Sugar2DModel(Model):
 
     # --- construction -------------------------------------------------------------------------
     def populate_modules(self) -> None:
+        if self.config.lambda_multiview < 0 or self.config.multiview_pixels < 1:
+            raise ValueError("pipeline.model.lambda_multiview / multiview_pixels: expected a weight >= 0 and at least "
+                             f"1 pixel, got {self.config.lambda_multiview} / {self.config.multiview_pixels}")
         if not self.config.densify_window_passes > 0:
             raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
                              f"training views, got {self.config.densify_window_passes}")
@@ -187,6 +194,7 @@ class Sugar2DModel(Model):
         self._densify_weights: Optional[Tensor] = None  # this step's per-surfel weights (densify_weighting)
         self._curvature_weights: Dict[int, Tensor] = {}  # per training image: (1 + κ/κ̄)/2
         self._last_rotation: Optional[Tensor] = None
+        self.training_views: Optional[TrainingViews] = None  # lambda_multiview: set by get_training_callbacks
         CONSOLE.log(f"sugar2d: {n} initial surfels ({len(self._sfm()[0])} SfM points)")
 
     def _sfm(self) -> Tuple[np.ndarray, np.ndarray]:
@@ -264,6 +272,8 @@ class Sugar2DModel(Model):
         cameras = attrs.pipeline.datamanager.train_dataset.cameras if attrs.pipeline is not None else None
         if cameras is not None:
             self.extent = scene_extent(cameras.camera_to_worlds[:, :3, 3])
+        if self.config.lambda_multiview > 0 and attrs.pipeline is not None:
+            self.training_views = training_views(attrs.pipeline.datamanager, self.device)
         if attrs.optimizers is not None:
             rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS, self.config.position_lr_decay)
         callbacks = [
@@ -460,6 +470,15 @@ class Sugar2DModel(Model):
                 outputs["depth_normal_weight"][..., 0] if "depth_normal_weight" in outputs else None)
         if self.config.lambda_distortion > 0 and self.step >= s.distortion_from:
             losses["distortion"] = self.config.lambda_distortion * distortion_loss(outputs["distortion"])
+        if self.config.lambda_multiview > 0 and self.training and self.step >= s.depth_normal_from:
+            if self.training_views is None:
+                raise ValueError("pipeline.model.lambda_multiview: the training views were not loaded (no pipeline)")
+            r = self.config.depth_ratio
+            depth = (1 - r) * outputs["expected_depth"] + r * outputs["depth"]
+            gen = torch.Generator().manual_seed(self.config.seed * 1000003 + self.step)
+            losses["multiview"] = self.config.lambda_multiview * multiview_ncc_loss(
+                depth, outputs["normal_camera"], outputs["accumulation"], int(batch["image_idx"]), self.training_views,
+                self.config.multiview_pixels, gen, self.config.multiview_surface)
         if self.opacity_entropy_active(self.step) and self._last_render is not None:
             visible = self._last_render[1] > 0
             losses["opacity_entropy"] = self.config.lambda_opacity_entropy * opacity_entropy(
@@ -494,6 +513,19 @@ class Sugar2DModel(Model):
         if "gauss_params.means" in state_dict:
             self.density_stats.reset(state_dict["gauss_params.means"].shape[0])
         return super().load_state_dict(state_dict, strict=strict, **kwargs)
+
+
+def training_views(datamanager, device) -> TrainingViews:
+    """The datamanager's cached training photos and cameras for the multi-view term."""
+    cameras = datamanager.train_dataset.cameras
+    images, Ks, c2ws = [], [], []
+    for idx, data in enumerate(datamanager.cached_train):
+        c2w = np.eye(4)
+        c2w[:3] = cameras.camera_to_worlds[idx].cpu().numpy()
+        images.append(data["image"].cpu().numpy())
+        Ks.append(cameras[idx].get_intrinsics_matrices().cpu().numpy())
+        c2ws.append(c2w @ FLIP_YZ)
+    return TrainingViews.from_arrays(images, Ks, c2ws, device)
 
 
 def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut"] = "stretched") -> None:
