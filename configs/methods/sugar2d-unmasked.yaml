@@ -41,8 +41,15 @@
 # the lip gone, the ground is 0.0035 / 0.0036 on the bunny over two seeds (0.0051 / 0.0070 without)
 # and 0.0049 on the held-out bone (0.0058 / 0.0061), 0.0048 on the cow (0.0045 / 0.0045); the
 # objects within the seeds' spread, the offset 0.010-0.015 px smaller on the cow and the bunny.
+# Stage 1 adds a multi-view photometric term (`lambda-multiview 0.15`, PGSR's weight, with the patch at
+# each pixel's rendered depth; RESULTS, realistic scenes: multi-view photometric consistency): 1 - NCC of
+# the rendered surface's 7x7 patches warped into the nearest training photos. Over three scenes, paired
+# with the same seeds: the ground 31-44% flatter on five runs (cow 0.0027 / 0.0027 against 0.0048, bunny
+# 0.0021 against 0.0035, bone 0.0034 / 0.0036 against 0.0049 / 0.0053), below #21's bar on all three;
+# the object's Chamfer -9% (bunny), -1% (cow), +7% / +2% (bone, whose two seeds differ by 8%); the
+# offset 0.01-0.02 px deeper on the cow and the bunny, the same on the bone; about the same time.
 name: sugar2d-unmasked
-description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh, the sweep's unmoved samples corrected by their moved neighbours."
+description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh, the sweep's unmoved samples corrected by their moved neighbours, a multi-view photometric term on the rendered surface."
 base: sugar2d
 overrides:
   pipeline.model.surfel_lowpass: none
@@ -57,3 +64,4 @@ overrides:
   pipeline.model.position_lr_decay: cut
   pipeline.model.density.reset_scale_hold: 100
   pipeline.model.densify_window_passes: 0.5
+  pipeline.model.lambda_multiview: 0.15  # PGSR's L_mvrgb weight

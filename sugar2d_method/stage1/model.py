@@ -60,7 +60,7 @@ class Sugar2DModelConfig(ModelConfig):
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
     lambda_multiview: float = 0.0  # not in 2D-SuGaR: PGSR's multi-view photometric consistency L_mvrgb (0.15 there), 1 - NCC of the rendered surface's patches in the nearest views, from λc's start (stage1/multiview.py); 0 = off
     multiview_pixels: int = 4096  # pixels per step of the multi-view term (PGSR: every pixel)
-    multiview_surface: Literal["plane", "depth"] = "plane"  # the multi-view term's patch: on the pixel's rendered depth/normal plane (PGSR's homography), or at each patch pixel's rendered depth (stage1/multiview.py)
+    multiview_surface: Literal["depth", "plane"] = "depth"  # the multi-view term's patch: at each patch pixel's rendered depth, or on the pixel's rendered depth/normal plane (PGSR's homography; behind a curved surface, stage1/multiview.py)
     depth_ratio: float = 1.0  # 2DGS surface depth = (1-r) expected + r median (DTU/TnT use 1)
     init_depth_samples: bool = True  # paper §2.1: add prior-depth samples to the SfM points
     init_normals: bool = True  # paper §2.1: orient prior-depth samples by the prior normal

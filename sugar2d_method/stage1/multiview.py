@@ -88,7 +88,7 @@ def patch_ncc(ref: Tensor, other: Tensor) -> Tensor:
 
 
 def multiview_ncc_loss(depth: Tensor, normal_cam: Tensor, alpha: Tensor, index: int, views: TrainingViews,
-                       count: int, generator: Optional[torch.Generator] = None, surface: str = "plane") -> Tensor:
+                       count: int, generator: Optional[torch.Generator] = None, surface: str = "depth") -> Tensor:
     """Mean 1 − NCC (see the module docstring) of view `index`'s rendered z-depth [H,W,1], camera-frame
     normal [H,W,3] and alpha [H,W,1]; 0 (with a graph) where no pixel qualifies."""
     if surface not in ("plane", "depth"):
