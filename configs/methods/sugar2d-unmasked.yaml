@@ -43,9 +43,9 @@
 # objects within the seeds' spread, the offset 0.010-0.015 px smaller on the cow and the bunny.
 # Stage 1 adds a multi-view photometric term (`lambda-multiview 0.15`, PGSR's weight, with the patch at
 # each pixel's rendered depth; RESULTS, realistic scenes: multi-view photometric consistency): 1 - NCC of
-# the rendered surface's 7x7 patches warped into the nearest training photos. Over three scenes, paired
-# with the same seeds: the ground 31-44% flatter on five runs (cow 0.0027 / 0.0027 against 0.0048, bunny
-# 0.0021 against 0.0035, bone 0.0034 / 0.0036 against 0.0049 / 0.0053), below #21's bar on all three;
+# the rendered surface's 7x7 patches warped into the nearest training photos. Over three scenes and five
+# runs: the ground 31-44% flatter (cow 0.0027 / 0.0027 against 0.0048 / 0.0045, bunny 0.0021 against
+# 0.0035, bone 0.0034 / 0.0036 against 0.0049 / 0.0053), below 0.2% of the diagonal on all three;
 # the object's Chamfer -9% (bunny), -1% (cow), +7% / +2% (bone, whose two seeds differ by 8%); the
 # offset 0.01-0.02 px deeper on the cow and the bunny, the same on the bone; about the same time.
 name: sugar2d-unmasked
