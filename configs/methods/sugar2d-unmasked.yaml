@@ -44,10 +44,11 @@
 # Stage 1 adds a multi-view photometric term (`lambda-multiview 0.15`, PGSR's weight, with the patch at
 # each pixel's rendered depth; RESULTS, realistic scenes: multi-view photometric consistency): 1 - NCC of
 # the rendered surface's 7x7 patches warped into the nearest training photos. Over three scenes and five
-# runs: the ground 31-44% flatter (cow 0.0027 / 0.0027 against 0.0048 / 0.0045, bunny 0.0021 against
-# 0.0035, bone 0.0034 / 0.0036 against 0.0049 / 0.0053), below 0.2% of the diagonal on all three;
-# the object's Chamfer -9% (bunny), -1% (cow), +7% / +2% (bone, whose two seeds differ by 8%); the
-# offset 0.01-0.02 px deeper on the cow and the bunny, the same on the bone; about the same time.
+# runs: the ground 31-44% flatter (cow 0.0027 / 0.0027 against 0.0048 / 0.0045, bunny 0.0021 / 0.0023
+# against 0.0035 / 0.0036, bone 0.0034 / 0.0036 against 0.0049 / 0.0053), below 0.2% of the diagonal on
+# all three; the object's Chamfer -9% / -9% (bunny), -1% (cow), +7% / +2% (bone, whose two seeds differ
+# by 8%); the offset 0.01-0.02 px deeper on the cow and the bunny, the same on the bone; about the same
+# time. A weight of 0.5 was worse on the bunny.
 name: sugar2d-unmasked
 description: "sugar2d for unmasked photos: unbiased stage-1 rendering, photo-placed depth samples, learned sky with the prior's sky alpha, the mesh's seen components kept, the position learning rate of a short run cut from the paper's curve, the scales held while the opacities regrow after a reset, two densifications per pass over the views, colour layers 6 pixel footprints either side of each pixel's median depth (slower), border depth that few views confirm left out of the mesh, the sweep's unmoved samples corrected by their moved neighbours, a multi-view photometric term on the rendered surface."
 base: sugar2d
