@@ -1,19 +1,20 @@
 """Multi-view photometric consistency of the rendered surface (not in 2D-SuGaR: PGSR's L_mvrgb).
 
 Each step, up to `count` pixels of the training view are drawn where the rendering is opaque over
-the whole patch (alpha ≥ 0.5: the patch lies on the rendered surface) and the photo has texture (its `PATCH`×`PATCH` grey std reaches `MIN_STD`). The patch
-around each pixel is put on the rendered surface: with `surface="plane"` (PGSR) on the plane of the
-pixel's rendered depth and normal, with `surface="depth"` at each patch pixel's own rendered depth (a
-plane lies behind a curved surface by about ⟨r²⟩/2 × its curvature, as the plane sweep's patch does,
-`init.py`). It is projected into the view's `NEIGHBOURS` nearest training views (optical-axis angle, as the
-plane sweep of `init.py`) and their grey photos are sampled there (bilinear). The loss is 1 − NCC of
-the view's patch and each warped patch, the best `BEST` neighbours averaged per pixel (a
-neighbour that is occluded there, sees a highlight or does not see the pixel scores low and is
-left out), then averaged over the pixels that `BEST` neighbours see.
+the whole patch (alpha ≥ 0.5: the patch lies on the rendered surface) and the photo has texture
+(its `PATCH`×`PATCH` grey std reaches `MIN_STD`). The patch around each pixel is put on the rendered
+surface: with `surface="depth"` at each patch pixel's own rendered depth, with `surface="plane"`
+(PGSR) on the plane of the pixel's rendered depth and normal (a plane lies behind a curved surface
+by about ⟨r²⟩/2 × its curvature, as the plane sweep's patch does, `init.py`). It is projected into
+the view's `NEIGHBOURS` nearest training views (optical-axis angle, as the plane sweep chooses them)
+and their grey photos are sampled there (bilinear). The loss is 1 − NCC of the view's patch and
+each warped patch, the best `BEST` neighbours averaged per pixel (a neighbour that is occluded
+there, sees a highlight or does not see the pixel scores low and is left out), then averaged over
+the pixels that `BEST` neighbours see.
 
-The gradient reaches the surfels through the rendered depth and normal, which move the warped
-patches: the surface is pulled to where the photos agree, which the view's own photometric loss
-constrains only through the colours the surfels learn.
+The gradient reaches the surfels through the rendered depth (and, on the plane, the normal), which
+moves the warped patches: the surface is pulled to where the photos agree, which the view's own
+photometric loss constrains only through the colours the surfels learn.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ NEIGHBOURS = 4  # views compared per pixel
 BEST = 2  # ... the best this many NCCs averaged (occlusion, highlights)
 MIN_STD = PH_MIN_STD  # a pixel's patch has texture where its grey std reaches this (images in [0, 1])
 MAX_SLANT = 2.0  # a patch pixel's depth on the plane is clamped within [1/this, this] × the centre's (grazing planes)
+UNSEEN = -2.0  # the score of a neighbour the patch falls outside of (below any NCC)
 
 
 @dataclass
@@ -114,16 +116,16 @@ def multiview_ncc_loss(depth: Tensor, normal_cam: Tensor, alpha: Tensor, index: 
     Kinv = torch.linalg.inv(views.K[index])
     ones = torch.ones_like(pr, dtype=torch.float32)
     rays = torch.stack([pc.float() + 0.5, pr.float() + 0.5, ones], -1) @ Kinv.T  # [P,Q,3]
-    centre = half * PATCH + half
     d = depth[rows, cols, 0]  # [P]
-    n = normal_cam[rows, cols]
-    n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    ray0 = rays[:, centre]  # [P,3]
-    slant = (n * ray0).sum(-1, keepdim=True) / (n[:, None] * rays).sum(-1)  # [P,Q], 1 at the centre
-    slant = torch.where(torch.isfinite(slant), slant, torch.ones_like(slant)).clamp(1 / MAX_SLANT, MAX_SLANT)
-    z_patch = d[:, None] * slant  # [P,Q] the patch on the pixel's plane
     if surface == "depth":
-        z_patch = depth[pr, pc, 0]
+        z_patch = depth[pr, pc, 0]  # [P,Q] each patch pixel at its rendered depth
+    else:  # the centre pixel's plane
+        n = normal_cam[rows, cols]
+        n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        ray0 = rays[:, half * PATCH + half]  # [P,3]
+        slant = (n * ray0).sum(-1, keepdim=True) / (n[:, None] * rays).sum(-1)  # [P,Q], 1 at the centre
+        slant = torch.where(torch.isfinite(slant), slant, torch.ones_like(slant)).clamp(1 / MAX_SLANT, MAX_SLANT)
+        z_patch = d[:, None] * slant
     points = rays * z_patch[..., None]  # camera frame
     scores = []
     for j in neighbours:
@@ -137,10 +139,10 @@ def multiview_ncc_loss(depth: Tensor, normal_cam: Tensor, alpha: Tensor, index: 
                              align_corners=False).reshape(u.shape)
         inside = ((z > 1e-9) & (u >= 0) & (u < w) & (v >= 0) & (v < h)).all(-1) & (d > 0)
         ncc = patch_ncc(ref, vals)
-        scores.append(torch.where(inside, ncc, torch.full_like(ncc, -2.0)))
+        scores.append(torch.where(inside, ncc, torch.full_like(ncc, UNSEEN)))
     stacked = torch.stack(scores, -1)  # [P,M]
     best = stacked.topk(BEST, dim=-1).values  # [P,BEST]
-    seen = (best > -2.0).all(-1)
+    seen = (best > UNSEEN).all(-1)
     if not seen.any():
         return zero
     return (1.0 - best[seen].mean(-1)).mean()
