@@ -408,7 +408,8 @@ def test_the_multiview_term_starts_with_lc_and_reaches_the_surfels():
     term joins the loss at λc's start and its gradient reaches the surfel positions."""
     from types import SimpleNamespace
 
-    from sugar2d_method.stage1.model import training_views
+    from sugar2d_method.data.datamanager import Sugar2DDataManager
+    from sugar2d_method.stage1.multiview import TrainingViews
 
     cameras = _cameras()
     targets = [{**t, "image_idx": i} for i, t in enumerate(_targets(cameras))]
@@ -417,7 +418,7 @@ def test_the_multiview_term_starts_with_lc_and_reaches_the_surfels():
         model.gauss_params["opacities"].fill_(2.0)
         model.gauss_params["scales"].add_(1.0)
     datamanager = SimpleNamespace(train_dataset=SimpleNamespace(cameras=cameras), cached_train=targets)
-    model.training_views = training_views(datamanager, "cpu")
+    model.training_views = TrainingViews.from_arrays(*zip(*Sugar2DDataManager.training_photos(datamanager)), "cpu")
     assert model.training_views.grey.shape == (3, H, W) and float(model.training_views.grey.max()) <= 1.0
     model.train()
     model.step = model.schedule.depth_normal_from - 1

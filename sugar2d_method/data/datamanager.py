@@ -19,7 +19,7 @@ from __future__ import annotations
 import copy
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Type
+from typing import Dict, List, Literal, Optional, Tuple, Type
 
 import cv2
 import numpy as np
@@ -179,20 +179,27 @@ class Sugar2DDataManager(FullImageDatamanager[Sugar2DDataset]):
                     data[key] = data[key].to(self.device)
         return cached
 
-    def prior_views(self) -> List[PriorView]:
-        """The undistorted training views with their priors (for the prior-guided initialisation)."""
+    def training_photos(self) -> List[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per undistorted training view: (RGB image [H,W,3] float in [0,1], K [3,3], c2w [4,4] in OpenCV
+        axes), in nerfstudio's normalised world frame."""
         cameras = self.train_dataset.cameras
-        views = []
+        photos = []
         for idx, data in enumerate(self.cached_train):
             c2w = np.eye(4)
             c2w[:3] = cameras.camera_to_worlds[idx].cpu().numpy()
             image = data["image"].cpu().numpy()
             image = image.astype(np.float32) / 255.0 if image.dtype == np.uint8 else image.astype(np.float32)
+            photos.append((image[..., :3], cameras[idx].get_intrinsics_matrices().cpu().numpy().astype(np.float64),
+                           c2w @ FLIP_YZ))
+        return photos
+
+    def prior_views(self) -> List[PriorView]:
+        """The undistorted training views with their priors (for the prior-guided initialisation)."""
+        views = []
+        for data, (image, K, c2w) in zip(self.cached_train, self.training_photos()):
             mask = data["mask"][..., 0].cpu().numpy().astype(bool) if "mask" in data else None
-            views.append(PriorView(
-                K=cameras[idx].get_intrinsics_matrices().cpu().numpy().astype(np.float64),
-                c2w=c2w @ FLIP_YZ, image=image[..., :3],
-                depth=data["prior_depth"][..., 0].cpu().numpy(), normal=data["prior_normal"].cpu().numpy(), mask=mask))
+            views.append(PriorView(K=K, c2w=c2w, image=image, depth=data["prior_depth"][..., 0].cpu().numpy(),
+                                   normal=data["prior_normal"].cpu().numpy(), mask=mask))
         return views
 
 

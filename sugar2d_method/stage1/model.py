@@ -273,7 +273,7 @@ class Sugar2DModel(Model):
         if cameras is not None:
             self.extent = scene_extent(cameras.camera_to_worlds[:, :3, 3])
         if self.config.lambda_multiview > 0 and attrs.pipeline is not None:
-            self.training_views = training_views(attrs.pipeline.datamanager, self.device)
+            self.training_views = TrainingViews.from_arrays(*zip(*attrs.pipeline.datamanager.training_photos()), self.device)
         if attrs.optimizers is not None:
             rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS, self.config.position_lr_decay)
         callbacks = [
@@ -416,7 +416,7 @@ class Sugar2DModel(Model):
             self._last_render = (out.means2d, out.radii, width, height)
             self._last_view = (viewmat.detach(), K)
             outputs.update(normal_world=out.normal, depth_normal_world=depth_normal, normal_camera=out.normal @ rot_c2w,
-                           background=background)
+                           surface_depth=surf_depth, background=background)
             if self.config.depth_normal_edge_cos > 0:
                 outputs["depth_normal_weight"] = depth_edge_weight(depth_normal, ray_directions(rot_c2w, K, width, height),
                                                                    self.config.depth_normal_edge_cos)[..., None]  # [H,W,1], an image
@@ -473,11 +473,9 @@ class Sugar2DModel(Model):
         if self.config.lambda_multiview > 0 and self.training and self.step >= s.depth_normal_from:
             if self.training_views is None:
                 raise ValueError("pipeline.model.lambda_multiview: the training views were not loaded (no pipeline)")
-            r = self.config.depth_ratio
-            depth = (1 - r) * outputs["expected_depth"] + r * outputs["depth"]
             gen = torch.Generator().manual_seed(self.config.seed * 1000003 + self.step)
             losses["multiview"] = self.config.lambda_multiview * multiview_ncc_loss(
-                depth, outputs["normal_camera"], outputs["accumulation"], int(batch["image_idx"]), self.training_views,
+                outputs["surface_depth"], outputs["normal_camera"], outputs["accumulation"], int(batch["image_idx"]), self.training_views,
                 self.config.multiview_pixels, gen, self.config.multiview_surface)
         if self.opacity_entropy_active(self.step) and self._last_render is not None:
             visible = self._last_render[1] > 0
@@ -513,19 +511,6 @@ class Sugar2DModel(Model):
         if "gauss_params.means" in state_dict:
             self.density_stats.reset(state_dict["gauss_params.means"].shape[0])
         return super().load_state_dict(state_dict, strict=strict, **kwargs)
-
-
-def training_views(datamanager, device) -> TrainingViews:
-    """The datamanager's cached training photos and cameras for the multi-view term."""
-    cameras = datamanager.train_dataset.cameras
-    images, Ks, c2ws = [], [], []
-    for idx, data in enumerate(datamanager.cached_train):
-        c2w = np.eye(4)
-        c2w[:3] = cameras.camera_to_worlds[idx].cpu().numpy()
-        images.append(data["image"].cpu().numpy())
-        Ks.append(cameras[idx].get_intrinsics_matrices().cpu().numpy())
-        c2ws.append(c2w @ FLIP_YZ)
-    return TrainingViews.from_arrays(images, Ks, c2ws, device)
 
 
 def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut"] = "stretched") -> None:
