@@ -11,7 +11,7 @@ interior, on its edge band (`EDGE_BAND_PX` of the mask's edge) and off it (the g
 scene's images, priors, SfM points and GT maps.
 
   python benchmarks/diag_init_samples.py --scene outputs/real/cow [--corrections none sfm-local multiview photometric]
-      [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord] [--drop-unconfirmed]
+      [--ncc-thresholds 0.5 0.7 0.9] [--skip-depth-edges] [--sweep-surface plane|chord|auto] [--drop-unconfirmed]
       [--sweep-fill prior|neighbours]
 """
 
@@ -145,7 +145,7 @@ def main() -> None:
     ap.add_argument("--ncc-thresholds", type=float, nargs="*", default=[],
                     help="also sweep the photometric correction's PH_MIN_NCC over these")
     ap.add_argument("--skip-depth-edges", action="store_true", help="draw as init-skip-depth-edges does")
-    ap.add_argument("--sweep-surface", choices=["plane", "chord"], default="plane",
+    ap.add_argument("--sweep-surface", choices=["plane", "chord", "auto"], default="plane",
                     help="the photometric correction's patch surface, as init-sweep-surface")
     ap.add_argument("--drop-unconfirmed", action="store_true", help="as init-drop-unconfirmed does")
     ap.add_argument("--sweep-fill", choices=["prior", "neighbours"], default="prior", help="as init-sweep-fill does")

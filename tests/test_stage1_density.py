@@ -93,7 +93,7 @@ def test_clone_split_prune_rules():
     scales3 = torch.exp(params["scales"].detach()[3])
     counts = densify_and_prune(params, opts, stats, cfg, extent, prune_opacity=True, size_prune=False,
                                generator=torch.Generator().manual_seed(0))
-    assert counts == {"cloned": 1, "split": 1, "pruned": 1}
+    assert counts == {"cloned": 1, "split": 1, "facet_split": 0, "pruned": 1}
     _assert_consistent(params, opts)
     # kept originals 0, 1, 4; the clone of 0; two children of 3
     assert params["means"].shape[0] == 6

@@ -9,7 +9,7 @@ import torch
 from rasterizer_cuda.reference.common import quat_to_rotmat
 from sugar2d_method.data.datamanager import PriorView
 from sugar2d_method.stage1.curvature import normal_curvature
-from sugar2d_method.stage1.init import (EDGE_JUMP, EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
+from sugar2d_method.stage1.init import (CHORD_MIN_CURVATURE, EDGE_JUMP, EDGE_RADIUS, LOCAL_RADIUS, backproject, depth_edges, knn_scales,
                                         neighbour_correction, photometric_correction, photometric_search, prior_init,
                                         quats_from_normals, sample_centre_pixels, sample_curvature_pixels)
 from tests.helpers import look_at_c2w_gl, sphere_on_a_wall, sphere_view
@@ -310,7 +310,7 @@ def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface
     views = [sphere_view(np.array([2.0 * np.cos(a), 2.0 * np.sin(a), 0.6 + 0.3 * (k % 2)]))
              for k, a in enumerate(np.linspace(0, 2 * np.pi, 12, endpoint=False))]
     offsets = {}
-    for surface in ("plane", "chord"):
+    for surface in ("plane", "chord", "auto"):
         found = []
         for i, view in enumerate(views):
             inner = binary_erosion(view.depth > 0, iterations=8)
@@ -319,10 +319,27 @@ def test_the_chord_patch_removes_the_plane_sweeps_depth_bias_on_a_curved_surface
             found.append(np.log(factor[score >= 0.5]) * view.K[0, 0])  # depth error in pixel footprints
         offsets[surface] = np.concatenate(found)
     assert len(offsets["chord"]) > 1500
+    np.testing.assert_array_equal(offsets["auto"], offsets["chord"])  # curved everywhere: chords everywhere
     assert np.median(offsets["plane"]) > 0.3  # the plane sweep's bias: behind the surface
     assert abs(np.median(offsets["chord"])) < 0.2 and abs(np.median(offsets["chord"])) < np.median(offsets["plane"]) / 3
     with pytest.raises(ValueError, match="init_sweep_surface"):
         photometric_search(views, 0, rows, cols, "prior")
+
+
+def test_the_auto_patch_keeps_the_plane_where_the_prior_normals_do_not_curve():
+    """On a plane whose prior normals carry a little noise the auto patch is the plane's, sample for
+    sample (the chords would follow the noise)."""
+    views = _textured_plane_ring(np.random.default_rng(10))
+    rng = np.random.default_rng(11)
+    for view in views:
+        noisy = view.normal + rng.normal(scale=0.05, size=view.normal.shape)
+        view.normal[:] = noisy / np.linalg.norm(noisy, axis=-1, keepdims=True)
+    rows, cols = [a.ravel() for a in np.mgrid[6:58:3, 6:78:3]]
+    assert (normal_curvature(views[0].normal, np.ones(views[0].depth.shape, bool))[rows, cols] < CHORD_MIN_CURVATURE).mean() > 0.95
+    plane, auto = photometric_search(views, 0, rows, cols, "plane"), photometric_search(views, 0, rows, cols, "auto")
+    flat = normal_curvature(views[0].normal, np.ones(views[0].depth.shape, bool))[rows, cols] < CHORD_MIN_CURVATURE
+    np.testing.assert_array_equal(auto[0][flat], plane[0][flat])
+    np.testing.assert_array_equal(auto[1][flat], plane[1][flat])
 
 
 def test_curvature_weighting_draws_more_of_the_samples_on_the_curved_surface():

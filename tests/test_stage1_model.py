@@ -18,7 +18,7 @@ from nerfstudio.engine.callbacks import TrainingCallbackAttributes, TrainingCall
 from nerfstudio.engine.optimizers import Optimizers
 
 from sugar2d_method.configs import sugar2d
-from sugar2d_method.stage1.density import DensityConfig
+from sugar2d_method.stage1.density import DensityConfig, densify_and_prune
 from sugar2d_method.stage1.model import Sugar2DModelConfig
 from tests.helpers import look_at_c2w_gl
 
@@ -359,6 +359,35 @@ def test_curvature_weighting_scales_the_densification_statistic(curved):
         torch.testing.assert_close(stats["curvature"], stats["gradient"])
 
 
+@pytest.mark.parametrize("curved", [False, True])
+def test_the_facet_split_follows_the_prior_normals_curvature(curved):
+    """Each step adds the view's sagitta of the visible surfels to the statistic: none where the prior
+    normals do not bend; where they do, the densification splits opaque surfels for it."""
+    cameras = _cameras()
+    targets = _with_prior_normals(_targets(cameras), curved)
+    model = _model(metadata={"prior_views": lambda: []}, density=DensityConfig(facet_sagitta_px=0.05, facet_min_sigma_px=0.0))
+    optimizers = _setup(model)
+    _train(model, optimizers, _callbacks(model, optimizers), 0, 4, cameras, targets)  # before the first densification
+    assert model.density_stats.count.sum() > 0 and model.density_stats.sigma_px_sum.sum() > 0
+    if not curved:
+        assert model.density_stats.sagitta_sum.abs().max() == 0
+        return
+    assert model.density_stats.sagitta_sum.max() > 0
+    with torch.no_grad():
+        model.gauss_params["opacities"].fill_(3.0)  # opaque: split candidates
+    n = model.num_points
+    counts = densify_and_prune(model.gauss_params, model.optimizers, model.density_stats, model.config.density,
+                               model.extent, prune_opacity=False, size_prune=False, generator=torch.Generator().manual_seed(0))
+    assert counts["facet_split"] > 0 and model.num_points == n + counts["cloned"] + counts["split"] + counts["facet_split"]
+
+
+def test_the_facet_split_needs_prior_maps_and_sane_settings():
+    with pytest.raises(ValueError, match="density.facet_sagitta_px need prior maps"):
+        _model(density=DensityConfig(facet_sagitta_px=0.1))
+    with pytest.raises(ValueError, match="facet_sagitta_px / facet_min_sigma_px: expected values >= 0"):
+        _model(density=DensityConfig(facet_sagitta_px=-0.1))
+
+
 def test_opacity_entropy_runs_after_densification_then_prunes_the_half_transparent():
     cameras, targets = _cameras(), _targets(_cameras())
     model = _model(lambda_opacity_entropy=0.1)
@@ -435,3 +464,13 @@ def test_the_multiview_term_starts_with_lc_and_reaches_the_surfels():
 def test_a_bad_multiview_setting_is_refused(overrides):
     with pytest.raises(ValueError, match="lambda_multiview"):
         _model(**overrides)
+
+
+def test_a_checkpoint_without_the_facet_statistics_loads():
+    """Checkpoints written before the facet split have no sagitta / sigma statistics: they load with zeros."""
+    state = {k: v for k, v in _model().state_dict().items()
+             if k not in ("density_stats.sagitta_sum", "density_stats.sigma_px_sum")}
+    model = _model(seed=3)
+    model.load_state_dict(state)
+    assert model.density_stats.sagitta_sum.shape == model.density_stats.count.shape
+    assert model.density_stats.sagitta_sum.abs().sum() == 0

@@ -10,7 +10,8 @@ curvature (not in the paper) each view's gradient norm is weighted by `pixel_wei
 prior-normal curvature map before it is averaged (`stage1/curvature.py`). After an opacity reset the
 opacity prune waits `reset_prune_pause` steps (absolute, not scaled): in 2DGS the next densification
 comes 100 steps after a reset, and a short run's scaled interval would prune every surfel before any
-recovers. 2DGS's 20-pixel screen-size test never fires (its max_radii2D is zeroed by the
+recovers. With `facet_sagitta_px` > 0 (not in 2DGS) the opaque surfels too flat for the surface under
+them are split as well (`stage1/facet_split.py`). 2DGS's 20-pixel screen-size test never fires (its max_radii2D is zeroed by the
 densification just before the test), so it is not applied.
 """
 
@@ -24,6 +25,8 @@ import torch
 from torch import Tensor, nn
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
+
+from .facet_split import facet_split_mask
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,8 @@ class DensityConfig:
     reset_opacity: float = 0.01  # opacity reset value (min(opacity, 0.01))
     reset_scale_hold: int = 0  # not in 2DGS: steps after each reset with the scales held while the opacities regrow (0 = 2DGS)
     reset_prune_pause: int = 100  # steps after a reset without opacity pruning (2DGS: next densify is 100 later)
+    facet_sagitta_px: float = 0.0  # not in 2DGS: also split opaque surfels whose rim departs from the prior normals' curvature by more than this (px; 0 = off; stage1/facet_split.py)
+    facet_min_sigma_px: float = 0.5  # not in 2DGS: ... down to this larger scale (px in the views that see them)
 
 
 def update_params(params: nn.ParameterDict, optimizers: Dict[str, torch.optim.Optimizer],
@@ -94,15 +99,22 @@ class DensityStats(nn.Module):
         super().__init__()
         self.register_buffer("grad_sum", torch.zeros(n))
         self.register_buffer("count", torch.zeros(n))
+        self.register_buffer("sagitta_sum", torch.zeros(n))  # facet split: per-view sagitta (px)
+        self.register_buffer("sigma_px_sum", torch.zeros(n))  # ... and larger scale (px)
 
     def reset(self, n: int) -> None:
-        self.grad_sum = torch.zeros(n, device=self.grad_sum.device)
-        self.count = torch.zeros(n, device=self.count.device)
+        for name in ("grad_sum", "count", "sagitta_sum", "sigma_px_sum"):
+            setattr(self, name, torch.zeros(n, device=self.count.device))
+
+    def mean(self, name: str) -> Tensor:
+        """The mean of a per-view sum over the views that saw each surfel."""
+        return getattr(self, name) / self.count.clamp_min(1)
 
     def accumulate(self, means2d_grad: Tensor, radii: Tensor, width: int, height: int,
-                   weights: Optional[Tensor] = None) -> None:
+                   weights: Optional[Tensor] = None, facet: Optional[tuple[Tensor, Tensor]] = None) -> None:
         """Add the NDC-space gradient norm (pixel gradient × (W/2, H/2)) of the visible surfels, times
-        their `weights` [N] if given (`densify_weighting` curvature)."""
+        their `weights` [N] if given (`densify_weighting` curvature), and the view's (sagitta, σ in
+        px) [N] of `facet_split.view_sagitta` if given."""
         vis = radii > 0
         ndc = means2d_grad * torch.tensor([width / 2.0, height / 2.0], dtype=means2d_grad.dtype, device=means2d_grad.device)
         norm = ndc.norm(dim=-1)
@@ -110,6 +122,9 @@ class DensityStats(nn.Module):
             norm = norm * weights.to(norm)
         self.grad_sum[vis] += norm[vis].to(self.grad_sum)
         self.count[vis] += 1
+        if facet is not None:
+            self.sagitta_sum[vis] += facet[0][vis].to(self.sagitta_sum)
+            self.sigma_px_sum[vis] += facet[1][vis].to(self.sigma_px_sum)
 
 
 def pixel_weights(weight_map: Tensor, means: Tensor, viewmat: Tensor, K: Tensor) -> Tensor:
@@ -142,11 +157,18 @@ def split_children(params: nn.ParameterDict, sel: Tensor, cfg: DensityConfig, ge
 def densify_and_prune(params: nn.ParameterDict, optimizers: Dict[str, torch.optim.Optimizer], stats: DensityStats,
                       cfg: DensityConfig, extent: float, prune_opacity: bool, size_prune: bool,
                       generator: torch.Generator) -> Dict[str, int]:
-    """One 2DGS densification step; returns the counts of cloned, split and pruned surfels."""
-    grads = stats.grad_sum / stats.count.clamp_min(1)
+    """One 2DGS densification step; returns the counts of cloned, split (for the gradient), split for
+    the facet test (`facet_sagitta_px` > 0) and pruned surfels."""
+    grads = stats.mean("grad_sum")
     big = torch.exp(params["scales"].detach()).max(dim=-1).values > cfg.percent_dense * extent
     hot = grads >= cfg.grad_threshold
     clone, split = hot & ~big, hot & big
+    facet = torch.zeros_like(hot)
+    if cfg.facet_sagitta_px > 0:
+        facet = facet_split_mask(stats.mean("sagitta_sum"), stats.mean("sigma_px_sum"),
+                                 torch.sigmoid(params["opacities"].detach()[..., 0]), cfg.facet_sagitta_px,
+                                 cfg.facet_min_sigma_px) & ~split & ~clone
+        split = split | facet
     n0 = len(grads)
     new = {name: p.detach()[clone] for name, p in params.items()}
     children = split_children(params, split, cfg, generator)
@@ -159,4 +181,5 @@ def densify_and_prune(params: nn.ParameterDict, optimizers: Dict[str, torch.opti
     prune[:n0] |= split
     keep_surfels(params, optimizers, ~prune)
     stats.reset(len(params["means"]))
-    return {"cloned": int(clone.sum()), "split": int(split.sum()), "pruned": int(prune.sum()) - int(split.sum())}
+    return {"cloned": int(clone.sum()), "split": int(split.sum()) - int(facet.sum()), "facet_split": int(facet.sum()),
+            "pruned": int(prune.sum()) - int(split.sum())}

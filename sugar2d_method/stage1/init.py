@@ -68,7 +68,10 @@ the prior normals describe, to second order on any smooth surface. Only the patc
 sample's own surface (a valid prior depth within `EDGE_JUMP` in log depth of the sample's) take part
 in the NCC; a pixel across a depth edge keeps the sample's plane, and a sample with fewer than
 `PH_MIN_SUPPORT` of its patch on its surface (at an occlusion edge) is swept with the plane's whole
-patch, as without chords.
+patch, as without chords. With `surface="auto"` only the samples where the prior normals curve
+(`curvature.normal_curvature` at the sample's pixel at least `CHORD_MIN_CURVATURE`) get chords and
+the others the plane: on a flat surface the plane is already exact, and the chords there would
+only follow the prior normals' noise.
 
 With `weighting="curvature"` (not in the paper) the centred Gaussian's pixel weights are multiplied
 by (1 + κ/κ̄)/2, κ the pixel's curvature in the prior normals (`stage1/curvature.py`) and κ̄ its
@@ -121,6 +124,7 @@ PH_BEST = 3  # ... the best this many NCCs are averaged (occlusion, highlights)
 PH_MIN_NCC = 0.5  # ... a sample moves only where that mean reaches this
 PH_MIN_STD = 0.02  # ... and its own patch's grey std reaches this (texture; images in [0, 1])
 PH_MIN_SUPPORT = 0.5  # surface "chord": the chords where this share of the patch lies on the sample's surface
+CHORD_MIN_CURVATURE = 0.02  # surface "auto": chords where the prior normals turn by this much per pixel (rad/px; a curvature radius of about 70 px); the path-traced scenes' objects read 0.054-0.059 at the median, their ground 0.004-0.005
 PH_CHUNK = 256  # samples per batch (memory)
 EDGE_RADIUS = PH_HALF  # skip_depth_edges: half-size in pixels of the window around a sample
 EDGE_JUMP = PH_RANGE  # ... a jump is a log-depth range within the window above this
@@ -350,9 +354,9 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
                        cols: np.ndarray, surface: str = "plane") -> tuple[np.ndarray, np.ndarray]:
     """The plane sweep of the photometric correction: per sample the best depth factor [n] and its
     mean NCC of the best `PH_BEST` neighbours [n] (-1 where the patch has no texture or too few
-    neighbours exist); `surface` "plane" or "chord" (see the module docstring)."""
-    if surface not in ("plane", "chord"):
-        raise ValueError(f"init_sweep_surface: expected 'plane' or 'chord', got {surface!r}")
+    neighbours exist); `surface` "plane", "chord" or "auto" (see the module docstring)."""
+    if surface not in ("plane", "chord", "auto"):
+        raise ValueError(f"init_sweep_surface: expected 'plane', 'chord' or 'auto', got {surface!r}")
     import torch
     import torch.nn.functional as F
 
@@ -370,10 +374,13 @@ def photometric_search(views: Sequence[PriorView], index: int, rows: np.ndarray,
     pc = np.clip(cols[:, None] + du[None], 0, w - 1)
     depth0 = view.depth[rows, cols].astype(np.float64)[:, None]  # [n,1]
     own = np.ones((n, len(dv)), dtype=bool)  # the patch pixels on the sample's own surface
-    if surface == "chord":  # a valid prior depth without a jump; the plane's whole patch where too few are
+    curved = np.full(n, surface == "chord")  # [n] the samples that may get chords
+    if surface == "auto":
+        curved = normal_curvature(view.normal, np.linalg.norm(view.normal, axis=-1) > 0.5)[rows, cols] >= CHORD_MIN_CURVATURE
+    if curved.any():  # a valid prior depth without a jump; the plane's whole patch where too few are
         prior = view.depth[pr, pc].astype(np.float64)  # [n,P]
         own = (prior > 0) & (np.abs(np.log(np.maximum(prior, 1e-12) / depth0)) <= EDGE_JUMP)
-    chords = (surface == "chord") & (own.mean(1) >= PH_MIN_SUPPORT)  # [n]
+    chords = curved & (own.mean(1) >= PH_MIN_SUPPORT)  # [n]
     weight = np.where(chords[:, None], own, True).astype(np.float64)
     support = weight.sum(1)  # [n] >= 1 (the sample's own pixel)
     ref = ref_grey[pr, pc].astype(np.float64)  # [n,P]

@@ -33,6 +33,7 @@ from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
 from .curvature import curvature_weights, normal_curvature
+from .facet_split import view_sagitta
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
 from .init import PH_MIN_NCC, InitPoints, knn_scales, prior_init, quats_from_normals
@@ -68,7 +69,7 @@ class Sugar2DModelConfig(ModelConfig):
     init_drop_unconfirmed: bool = False  # not in the paper: init_depth_correction photometric drops the textured samples the photos reject instead of keeping their prior depth (stage1/init.py)
     init_sweep_min_ncc: float = PH_MIN_NCC  # not in the paper: init_depth_correction photometric moves a sample only where the mean NCC of its best neighbours reaches this (stage1/init.py)
     init_sweep_fill: Literal["prior", "neighbours"] = "prior"  # not in the paper: init_depth_correction photometric's unmoved samples keep the prior depth, or take the correction of the moved samples beside them (stage1/init.py)
-    init_sweep_surface: Literal["plane", "chord"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, or following the prior normals' curvature (chords; stage1/init.py)
+    init_sweep_surface: Literal["plane", "chord", "auto"] = "plane"  # not in the paper: init_depth_correction photometric's patch on the prior-normal plane, following the prior normals' curvature (chords), or chords only where the prior normals curve (auto; stage1/init.py)
     init_sample_weighting: Literal["centre", "curvature"] = "centre"  # paper §2.1: centre-weighted depth samples; "curvature" (not in the paper) also weights them by the prior normals' curvature (stage1/init.py)
     init_skip_depth_edges: bool = False  # not in the paper: no depth samples within 3 px of a >10% jump of the prior depth (blurred occlusion edges; stage1/init.py)
     init_pixels_per_image: int = 1000  # depth-prior samples per image for initialisation (paper §2.1)
@@ -141,6 +142,10 @@ class Sugar2DModel(Model):
         if not self.config.densify_window_passes > 0:
             raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
                              f"training views, got {self.config.densify_window_passes}")
+        density = self.config.density
+        if density.facet_sagitta_px < 0 or density.facet_min_sigma_px < 0:
+            raise ValueError("pipeline.model.density.facet_sagitta_px / facet_min_sigma_px: expected values >= 0 "
+                             f"(pixels), got {density.facet_sagitta_px} / {density.facet_min_sigma_px}")
         if self.config.mesh.border is not None:  # refused now, not after training
             check_border(self.config.mesh.border, self.config.mesh.border_min_views)
         for name, used in (("init_drop_unconfirmed", self.config.init_drop_unconfirmed),
@@ -192,7 +197,8 @@ class Sugar2DModel(Model):
         self._last_render: Optional[tuple] = None
         self._last_view: Optional[tuple] = None
         self._densify_weights: Optional[Tensor] = None  # this step's per-surfel weights (densify_weighting)
-        self._curvature_weights: Dict[int, Tensor] = {}  # per training image: (1 + κ/κ̄)/2
+        self._facet_sagitta: Optional[Tuple[Tensor, Tensor]] = None  # this step's (sagitta, σ) in px (facet split)
+        self._curvature_maps: Dict[int, Tuple[Tensor, Tensor]] = {}  # per training image: κ, (1 + κ/κ̄)/2
         self._last_rotation: Optional[Tensor] = None
         self.training_views: Optional[TrainingViews] = None  # lambda_multiview: set by get_training_callbacks
         CONSOLE.log(f"sugar2d: {n} initial surfels ({len(self._sfm()[0])} SfM points)")
@@ -211,7 +217,8 @@ class Sugar2DModel(Model):
                                          ("init_normals", self.config.init_normals),
                                          ("lambda_normal_prior", self.config.lambda_normal_prior > 0),
                                          ("lambda_sky_alpha", self.config.lambda_sky_alpha > 0),
-                                         ("densify_weighting curvature", self.config.densify_weighting == "curvature"))
+                                         ("densify_weighting curvature", self.config.densify_weighting == "curvature"),
+                                         ("density.facet_sagitta_px", self.config.density.facet_sagitta_px > 0))
                  if used]
         if users and "prior_views" not in metadata:
             raise ValueError(f"pipeline.model: {' / '.join(users)} need prior maps, "
@@ -325,16 +332,18 @@ class Sugar2DModel(Model):
             return
         means2d, radii, width, height = last
         weights, self._densify_weights = self._densify_weights, None
+        facet, self._facet_sagitta = self._facet_sagitta, None
         with torch.no_grad():
             if means2d.grad is not None and len(radii) == self.num_points:
-                self.density_stats.accumulate(means2d.grad, radii, width, height, weights)
+                self.density_stats.accumulate(means2d.grad, radii, width, height, weights, facet)
             if step > s.densify_from and step % s.densify_interval == 0:
                 reset = self.last_reset(step)
                 paused = reset > 0 and step - reset < self.config.density.reset_prune_pause
                 counts = densify_and_prune(self.gauss_params, self.optimizers, self.density_stats, self.config.density,
                                            self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
                                            generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step))
-                CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}, "
+                facet = f", split for flatness {counts['facet_split']}" if self.config.density.facet_sagitta_px > 0 else ""
+                CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}{facet}, "
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
             if self.resets_after(step):
                 reset_opacity(self.gauss_params, self.optimizers, self.config.density.reset_opacity)
@@ -436,22 +445,27 @@ class Sugar2DModel(Model):
     def get_metrics_dict(self, outputs: Dict, batch: Dict) -> Dict[str, Tensor]:
         return {"psnr": psnr(outputs["rgb"].detach(), self._gt(batch, outputs)), "gaussian_count": torch.tensor(float(self.num_points))}
 
-    def _curvature_weight_map(self, batch: Dict) -> Tensor:
-        """(1 + κ/κ̄)/2 [H,W] of the batch's prior normals (1 without a prior), cached per image."""
+    def _curvature_maps_of(self, batch: Dict) -> Tuple[Tensor, Tensor]:
+        """κ [H,W] (rad/px) of the batch's prior normals and its weights (1 + κ/κ̄)/2 (κ 0 and weight 1
+        without a prior), cached per image."""
         idx = int(batch["image_idx"])
-        if idx not in self._curvature_weights:
+        if idx not in self._curvature_maps:
             normal = batch["prior_normal"].cpu().numpy().astype(np.float64)
             valid = np.linalg.norm(normal, axis=-1) > 0.5
-            weight = curvature_weights(normal_curvature(normal, valid), valid)
-            self._curvature_weights[idx] = torch.as_tensor(weight, dtype=torch.float32, device=self.device)
-        return self._curvature_weights[idx]
+            kappa = normal_curvature(normal, valid)
+            self._curvature_maps[idx] = tuple(torch.as_tensor(m, dtype=torch.float32, device=self.device)
+                                              for m in (kappa, curvature_weights(kappa, valid)))
+        return self._curvature_maps[idx]
 
     def get_loss_dict(self, outputs: Dict, batch: Dict, metrics_dict: Optional[Dict] = None) -> Dict[str, Tensor]:
-        if (self.config.densify_weighting == "curvature" and self.training and self._last_view is not None
-                and self.step < self.schedule.densify_until):
+        if self.training and self._last_view is not None and self.step < self.schedule.densify_until:
             viewmat, K = self._last_view
-            self._densify_weights = pixel_weights(self._curvature_weight_map(batch), self.gauss_params["means"].detach(),
-                                                  viewmat, K)
+            means = self.gauss_params["means"].detach()
+            if self.config.densify_weighting == "curvature":
+                self._densify_weights = pixel_weights(self._curvature_maps_of(batch)[1], means, viewmat, K)
+            if self.config.density.facet_sagitta_px > 0:
+                self._facet_sagitta = view_sagitta(self._curvature_maps_of(batch)[0], means,
+                                                   torch.exp(self.gauss_params["scales"].detach()), viewmat, K)
         gt = loss_target(batch, outputs, self.background, self.random_background, self.device, self.config.mask_boundary_px)
         mask, s = self._mask(batch), self.schedule
         losses = {"photometric": photometric_loss(outputs["rgb"], gt, self.config.lambda_dssim,
@@ -510,6 +524,10 @@ class Sugar2DModel(Model):
                 param.data = torch.empty_like(state_dict[key], device=param.device)
         if "gauss_params.means" in state_dict:
             self.density_stats.reset(state_dict["gauss_params.means"].shape[0])
+        if "density_stats.count" in state_dict:  # a checkpoint written before the facet split's statistics
+            state_dict = dict(state_dict)
+            for name in ("sagitta_sum", "sigma_px_sum"):
+                state_dict.setdefault(f"density_stats.{name}", torch.zeros_like(state_dict["density_stats.count"]))
         return super().load_state_dict(state_dict, strict=strict, **kwargs)
 
 
