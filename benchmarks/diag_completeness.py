@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import open3d as o3d
@@ -29,11 +30,11 @@ def bin_masks(count: np.ndarray) -> list:
     return [(count >= lo) & (count < hi) for lo, hi in zip(BINS, BINS[1:])]
 
 
-def view_counts(scene: Path, points: np.ndarray, tolerance: float) -> np.ndarray:
-    """Number of training views in which each point is the visible surface."""
+def seen_per_view(scene: Path, points: np.ndarray, tolerance: float) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    """Per training view: which points [n,3] it sees as the visible surface (bool [n]) and its
+    OpenCV camera-to-world [4,4]."""
     meta = load_transforms(scene)
     depth_dir = scene / meta["sugar2d_synth"]["gt_depth_dir"]
-    count = np.zeros(len(points), dtype=np.int64)
     for frame in meta["frames"]:
         K, c2w = frame_camera(meta, frame)[:2]
         w2c = np.linalg.inv(c2w)
@@ -44,7 +45,14 @@ def view_counts(scene: Path, points: np.ndarray, tolerance: float) -> np.ndarray
         h, w = depth.shape
         inside = (pc[:, 2] > 0) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
         xi, yi = np.clip(x.astype(np.int64), 0, w - 1), np.clip(y.astype(np.int64), 0, h - 1)
-        count += inside & (np.abs(depth[yi, xi] - pc[:, 2]) < tolerance)
+        yield inside & (np.abs(depth[yi, xi] - pc[:, 2]) < tolerance), c2w
+
+
+def view_counts(scene: Path, points: np.ndarray, tolerance: float) -> np.ndarray:
+    """Number of training views in which each point is the visible surface."""
+    count = np.zeros(len(points), dtype=np.int64)
+    for seen, _ in seen_per_view(scene, points, tolerance):
+        count += seen
     return count
 
 

@@ -27,11 +27,11 @@ import open3d as o3d
 
 from scipy.spatial import cKDTree
 
-from diag_completeness import BIN_LABELS, bin_masks, view_counts
+from diag_completeness import BIN_LABELS, bin_masks, seen_per_view, view_counts
 from diag_surfel_curvature import mean_curvature
 from sugar2d_method.eval.mesh_metrics import sample_surface, surface_distances
 from sugar2d_method.eval.object_crop import ObjectRegion, crop_object, object_centre, pixel_footprint
-from sugar2d_method.eval.oracle import frame_camera, load_transforms
+from sugar2d_method.eval.oracle import load_transforms
 
 GRAZING_COS = 0.25  # `grazing`: a view sees the point at a grazing angle below this |cos|
 GRAZING_BINS = (0, 1, 3, 6, 10, 10**9)
@@ -59,22 +59,11 @@ def bin_labels(by: str) -> list[str]:
 def grazing_counts(scene: Path, points: np.ndarray, normals: np.ndarray, tolerance: float) -> np.ndarray:
     """Number of training views in which each point [n,3] (unit normals [n,3]) is the visible surface
     and is seen at |cos(ray, normal)| < GRAZING_COS."""
-    meta = load_transforms(scene)
-    depth_dir = scene / meta["sugar2d_synth"]["gt_depth_dir"]
     count = np.zeros(len(points), dtype=np.int64)
-    for frame in meta["frames"]:
-        K, c2w = frame_camera(meta, frame)[:2]
-        w2c = np.linalg.inv(c2w)
-        pc = points @ w2c[:3, :3].T + w2c[:3, 3]
-        z = np.where(pc[:, 2] > 0, pc[:, 2], 1.0)
-        x, y = K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]
-        depth = np.load(depth_dir / (Path(frame["file_path"]).stem + ".npy"))
-        h, w = depth.shape
-        inside = (pc[:, 2] > 0) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
-        xi, yi = np.clip(x.astype(np.int64), 0, w - 1), np.clip(y.astype(np.int64), 0, h - 1)
+    for seen, c2w in seen_per_view(scene, points, tolerance):
         ray = points - c2w[:3, 3]
         cos = np.abs((ray * normals).sum(1)) / np.maximum(np.linalg.norm(ray, axis=1), 1e-12)
-        count += inside & (np.abs(depth[yi, xi] - pc[:, 2]) < tolerance) & (cos < GRAZING_COS)
+        count += seen & (cos < GRAZING_COS)
     return count
 
 

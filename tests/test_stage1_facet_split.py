@@ -10,7 +10,7 @@ from torch import nn
 
 from sugar2d_method.stage1.curvature import normal_curvature
 from sugar2d_method.stage1.density import DensityConfig, DensityStats, densify_and_prune
-from sugar2d_method.stage1.facet_split import facet_split_mask, view_sagitta
+from sugar2d_method.stage1.facet_split import facet_candidates, facet_split_mask, view_sagitta
 
 K = torch.tensor([[100.0, 0, 32.0], [0, 100.0, 24.0], [0, 0, 1]])  # 64 x 48 px
 
@@ -75,9 +75,11 @@ def test_densify_splits_the_flat_surfels_without_a_gradient(threshold):
         stats.accumulate(torch.zeros(3, 2), torch.ones(3), 64, 48, facet=(sag, torch.ones(3)))
     cfg = DensityConfig(facet_sagitta_px=threshold)
     before = params["means"].detach().clone()
+    facet = facet_candidates(params, stats, cfg)
     counts = densify_and_prune(params, opts, stats, cfg, 1.0, prune_opacity=True, size_prune=False,
-                               generator=torch.Generator().manual_seed(0))
+                               generator=torch.Generator().manual_seed(0), facet=facet)
     if threshold == 0.0:  # off: 2DGS, nothing to do without a gradient
+        assert facet is None
         assert counts == {"cloned": 0, "split": 0, "facet_split": 0, "pruned": 0} and len(params["means"]) == 3
         return
     assert counts == {"cloned": 0, "split": 0, "facet_split": 1, "pruned": 0}

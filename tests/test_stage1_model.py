@@ -19,6 +19,7 @@ from nerfstudio.engine.optimizers import Optimizers
 
 from sugar2d_method.configs import sugar2d
 from sugar2d_method.stage1.density import DensityConfig, densify_and_prune
+from sugar2d_method.stage1.facet_split import facet_candidates
 from sugar2d_method.stage1.model import Sugar2DModelConfig
 from tests.helpers import look_at_c2w_gl
 
@@ -377,7 +378,8 @@ def test_the_facet_split_follows_the_prior_normals_curvature(curved):
         model.gauss_params["opacities"].fill_(3.0)  # opaque: split candidates
     n = model.num_points
     counts = densify_and_prune(model.gauss_params, model.optimizers, model.density_stats, model.config.density,
-                               model.extent, prune_opacity=False, size_prune=False, generator=torch.Generator().manual_seed(0))
+                               model.extent, prune_opacity=False, size_prune=False, generator=torch.Generator().manual_seed(0),
+                               facet=facet_candidates(model.gauss_params, model.density_stats, model.config.density))
     assert counts["facet_split"] > 0 and model.num_points == n + counts["cloned"] + counts["split"] + counts["facet_split"]
 
 

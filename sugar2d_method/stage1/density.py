@@ -11,8 +11,9 @@ prior-normal curvature map before it is averaged (`stage1/curvature.py`). After 
 opacity prune waits `reset_prune_pause` steps (absolute, not scaled): in 2DGS the next densification
 comes 100 steps after a reset, and a short run's scaled interval would prune every surfel before any
 recovers. With `facet_sagitta_px` > 0 (not in 2DGS) the opaque surfels too flat for the surface under
-them are split as well (`stage1/facet_split.py`). 2DGS's 20-pixel screen-size test never fires (its max_radii2D is zeroed by the
-densification just before the test), so it is not applied.
+them, which `stage1/facet_split.py` picks from these statistics, are split as well. 2DGS's 20-pixel
+screen-size test never fires (its max_radii2D is zeroed by the densification just before the test),
+so it is not applied.
 """
 
 from __future__ import annotations
@@ -25,8 +26,6 @@ import torch
 from torch import Tensor, nn
 
 from rasterizer_cuda.reference.common import quat_to_rotmat
-
-from .facet_split import facet_split_mask
 
 
 @dataclass(frozen=True)
@@ -127,17 +126,23 @@ class DensityStats(nn.Module):
             self.sigma_px_sum[vis] += facet[1][vis].to(self.sigma_px_sum)
 
 
-def pixel_weights(weight_map: Tensor, means: Tensor, viewmat: Tensor, K: Tensor) -> Tensor:
-    """`weight_map` [H,W] at the pixel of each surfel centre [N,3] in the view (world-to-camera
-    `viewmat`, OpenCV axes); 1 for a centre behind the camera or off the image."""
+def centre_pixels(means: Tensor, viewmat: Tensor, K: Tensor, height: int, width: int) -> tuple[Tensor, Tensor, Tensor]:
+    """The flat pixel index [N] (clamped to the image) of each surfel centre [N,3] in the view
+    (world-to-camera `viewmat`, OpenCV axes), whether it lies in front of the camera on the image
+    [N], and its depth z [N]."""
     cam = means @ viewmat[:3, :3].T + viewmat[:3, 3]
     z = cam[:, 2]
     pix = cam @ K.T
-    h, w = weight_map.shape
     col = torch.floor(pix[:, 0] / z.clamp_min(1e-9))
     row = torch.floor(pix[:, 1] / z.clamp_min(1e-9))
-    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    index = (row.clamp(0, h - 1) * w + col.clamp(0, w - 1)).long()
+    inside = (z > 0) & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+    return (row.clamp(0, height - 1) * width + col.clamp(0, width - 1)).long(), inside, z
+
+
+def pixel_weights(weight_map: Tensor, means: Tensor, viewmat: Tensor, K: Tensor) -> Tensor:
+    """`weight_map` [H,W] at the pixel of each surfel centre [N,3] in the view (world-to-camera
+    `viewmat`, OpenCV axes); 1 for a centre behind the camera or off the image."""
+    index, inside, z = centre_pixels(means, viewmat, K, *weight_map.shape)
     return torch.where(inside, weight_map.reshape(-1)[index], torch.ones_like(z))
 
 
@@ -156,19 +161,16 @@ def split_children(params: nn.ParameterDict, sel: Tensor, cfg: DensityConfig, ge
 
 def densify_and_prune(params: nn.ParameterDict, optimizers: Dict[str, torch.optim.Optimizer], stats: DensityStats,
                       cfg: DensityConfig, extent: float, prune_opacity: bool, size_prune: bool,
-                      generator: torch.Generator) -> Dict[str, int]:
-    """One 2DGS densification step; returns the counts of cloned, split (for the gradient), split for
-    the facet test (`facet_sagitta_px` > 0) and pruned surfels."""
+                      generator: torch.Generator, facet: Optional[Tensor] = None) -> Dict[str, int]:
+    """One 2DGS densification step, also splitting the surfels of `facet` [N] (the facet split's
+    candidates, `facet_split.facet_candidates`) that the gradient does not clone or split; returns the
+    counts of cloned, split (for the gradient), split for the facet test and pruned surfels."""
     grads = stats.mean("grad_sum")
     big = torch.exp(params["scales"].detach()).max(dim=-1).values > cfg.percent_dense * extent
     hot = grads >= cfg.grad_threshold
     clone, split = hot & ~big, hot & big
-    facet = torch.zeros_like(hot)
-    if cfg.facet_sagitta_px > 0:
-        facet = facet_split_mask(stats.mean("sagitta_sum"), stats.mean("sigma_px_sum"),
-                                 torch.sigmoid(params["opacities"].detach()[..., 0]), cfg.facet_sagitta_px,
-                                 cfg.facet_min_sigma_px) & ~split & ~clone
-        split = split | facet
+    facet = torch.zeros_like(hot) if facet is None else facet & ~hot
+    split = split | facet
     n0 = len(grads)
     new = {name: p.detach()[clone] for name, p in params.items()}
     children = split_children(params, split, cfg, generator)

@@ -20,11 +20,13 @@ opaque surfel whose mean sagitta exceeds `facet_sagitta_px` and whose mean σ is
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 import torch
-from torch import Tensor
+from torch import Tensor, nn
+
+from .density import DensityConfig, DensityStats, centre_pixels
 
 FACET_OPACITY = 0.5  # only surfels at least this opaque are split: the ones that draw the surface
 RIM_SIGMAS = 2.0  # the disc's reach from its centre, in σ
@@ -32,17 +34,10 @@ RIM_SIGMAS = 2.0  # the disc's reach from its centre, in σ
 
 def view_sagitta(kappa_map: Tensor, means: Tensor, scales: Tensor, viewmat: Tensor, K: Tensor) -> Tuple[Tensor, Tensor]:
     """Each surfel's sagitta [N] (px) against the view's prior-normal curvature `kappa_map` [H,W]
-    (`curvature.normal_curvature`, rad/px) at its centre's pixel, and its larger scale σ [N] in the view's pixels; both 0 for a
-    centre behind the camera or off the image (linear `scales` [N,2]; `viewmat` world-to-camera,
-    OpenCV axes; `K` [3,3])."""
-    cam = means @ viewmat[:3, :3].T + viewmat[:3, 3]
-    z = cam[:, 2]
-    pix = cam @ K.T
-    h, w = kappa_map.shape
-    col = torch.floor(pix[:, 0] / z.clamp_min(1e-9))
-    row = torch.floor(pix[:, 1] / z.clamp_min(1e-9))
-    inside = (z > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    index = (row.clamp(0, h - 1) * w + col.clamp(0, w - 1)).long()
+    (`curvature.normal_curvature`, rad/px) at its centre's pixel, and its larger scale σ [N] in the
+    view's pixels; both 0 for a centre behind the camera or off the image (linear `scales` [N,2];
+    `viewmat` world-to-camera, OpenCV axes; `K` [3,3])."""
+    index, inside, z = centre_pixels(means, viewmat, K, *kappa_map.shape)
     kappa = kappa_map.reshape(-1)[index].to(means) / np.sqrt(2.0)  # the principal curvatures' rms
     sigma = torch.where(inside, scales.max(dim=1).values * K[0, 0].to(means) / z.clamp_min(1e-9), torch.zeros_like(z))
     sagitta = torch.where(inside, RIM_SIGMAS ** 2 / 2.0 * sigma ** 2 * kappa, torch.zeros_like(z))
@@ -53,3 +48,12 @@ def facet_split_mask(sagitta: Tensor, sigma_px: Tensor, opacities: Tensor, sagit
     """Surfels [N] to split: opaque, mean `sagitta` above `sagitta_px`, mean σ (`sigma_px`) at least
     `min_sigma_px`."""
     return (opacities >= FACET_OPACITY) & (sagitta > sagitta_px) & (sigma_px >= min_sigma_px)
+
+
+def facet_candidates(params: nn.ParameterDict, stats: DensityStats, cfg: DensityConfig) -> Optional[Tensor]:
+    """The surfels [N] the facet test splits, from the statistics since the last densification; None
+    when `cfg.facet_sagitta_px` is 0 (off)."""
+    if not cfg.facet_sagitta_px > 0:
+        return None
+    return facet_split_mask(stats.mean("sagitta_sum"), stats.mean("sigma_px_sum"),
+                            torch.sigmoid(params["opacities"].detach()[..., 0]), cfg.facet_sagitta_px, cfg.facet_min_sigma_px)

@@ -33,7 +33,7 @@ from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
 from .curvature import curvature_weights, normal_curvature
-from .facet_split import view_sagitta
+from .facet_split import facet_candidates, view_sagitta
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
 from .init import PH_MIN_NCC, InitPoints, knn_scales, prior_init, quats_from_normals
@@ -341,7 +341,8 @@ class Sugar2DModel(Model):
                 paused = reset > 0 and step - reset < self.config.density.reset_prune_pause
                 counts = densify_and_prune(self.gauss_params, self.optimizers, self.density_stats, self.config.density,
                                            self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
-                                           generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step))
+                                           generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step),
+                                           facet=facet_candidates(self.gauss_params, self.density_stats, self.config.density))
                 facet = f", split for flatness {counts['facet_split']}" if self.config.density.facet_sagitta_px > 0 else ""
                 CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}{facet}, "
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
