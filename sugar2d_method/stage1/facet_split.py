@@ -1,21 +1,22 @@
 """Splitting the surfels that are too flat for the surface under them (not in 2DGS or the paper).
 
 A surfel is a flat disc. On a surface of curvature κ a disc reaching a = 2σ from its centre (σ its
-larger scale) departs from the surface at its rim by the sagitta a²κ/2 = 2σ²κ, and the photometric
-fit of such discs puts a convex surface inside the truth and a concave one outside (benchmarks/
-RESULTS.md, surface bias: the signed offset by curvature). 2DGS splits only a surfel whose
-view-space gradient is high, which an object stops giving once it is fitted; this split follows
-the surface's shape instead.
+larger scale) departs from the surface at its rim by the sagitta a²κ/2 = 2σ²κ. The trained surface
+sits inside the truth where it is convex and outside where it is concave, and flat discs were a
+candidate cause; 2DGS splits only a surfel whose view-space gradient is high, which an object stops
+giving once it is fitted, so this split follows the surface's shape instead. Measured, it makes the
+object's surfels smaller without removing that pattern (benchmarks/RESULTS.md, surface bias: the
+signed offset follows the surface's curvature), and no preset uses it.
 
 In each training view, κ at a surfel is the curvature of the view's prior normals at its centre's
 pixel, in radians per pixel: the surface's curvature in 1/pixel there. `curvature.normal_curvature`
 is the normals' gradient norm, sqrt(k1² + k2²), so κ is that over √2, the principal curvatures' rms
 (1/R on a sphere of R pixels, 1/(√2 R) on a cylinder). σ is measured in that view's pixels (σ f / z),
-so the sagitta 2σ²κ is in pixels. Both are
-averaged over the views that see the surfel between two densifications (`DensityStats`). An
-opaque surfel whose mean sagitta exceeds `facet_sagitta_px` and whose mean σ is at least
-`facet_min_sigma_px` is split as 2DGS splits (two children in its plane with its opacity, scales
-/ 1.6), which a few densifications repeat until its children are flat enough or small enough.
+so the sagitta 2σ²κ is in pixels. Both are averaged over the views that see the surfel between two
+densifications (`DensityStats`). An opaque surfel whose mean sagitta exceeds `facet_sagitta_px` and
+whose mean σ is at least `facet_min_sigma_px` is split as 2DGS splits (two children in its plane
+with its opacity, scales / 1.6), which a few densifications repeat until its children are flat
+enough or small enough.
 """
 
 from __future__ import annotations
