@@ -335,9 +335,9 @@ def test_the_auto_patch_keeps_the_plane_where_the_prior_normals_do_not_curve():
         noisy = view.normal + rng.normal(scale=0.05, size=view.normal.shape)
         view.normal[:] = noisy / np.linalg.norm(noisy, axis=-1, keepdims=True)
     rows, cols = [a.ravel() for a in np.mgrid[6:58:3, 6:78:3]]
-    assert (normal_curvature(views[0].normal, np.ones(views[0].depth.shape, bool))[rows, cols] < CHORD_MIN_CURVATURE).mean() > 0.95
-    plane, auto = photometric_search(views, 0, rows, cols, "plane"), photometric_search(views, 0, rows, cols, "auto")
     flat = normal_curvature(views[0].normal, np.ones(views[0].depth.shape, bool))[rows, cols] < CHORD_MIN_CURVATURE
+    assert flat.mean() > 0.95
+    plane, auto = photometric_search(views, 0, rows, cols, "plane"), photometric_search(views, 0, rows, cols, "auto")
     np.testing.assert_array_equal(auto[0][flat], plane[0][flat])
     np.testing.assert_array_equal(auto[1][flat], plane[1][flat])
 
