@@ -67,11 +67,10 @@ def statistic(pipeline) -> tuple[torch.Tensor, torch.Tensor]:
         means2d, radii, width, height = model._last_render
         viewmat, K = model._last_view
         with torch.no_grad():
-            w = pixel_weights(model._curvature_weight_map(batch), model.gauss_params["means"].detach(), viewmat, K)
+            w = pixel_weights(model._curvature_maps_of(batch)[1], model.gauss_params["means"].detach(), viewmat, K)
             plain.accumulate(means2d.grad, radii, width, height)
             weighted.accumulate(means2d.grad, radii, width, height, w)
-    count = plain.count.clamp_min(1)
-    return plain.grad_sum / count, weighted.grad_sum / count
+    return plain.mean("grad_sum"), weighted.mean("grad_sum")
 
 
 def main() -> None:

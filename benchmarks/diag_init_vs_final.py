@@ -29,6 +29,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from diag_depth_spread import robust
 from diag_init_samples import _drawable, scene_views
 from diag_offset_bins import CURVATURE_BINS, CURVATURE_RADIUS_PX, bin_labels, gt_curvature
 from sugar2d_method.eval.mesh_metrics import sample_surface, surface_distances
@@ -39,10 +40,6 @@ from sugar2d_method.stage1 import init
 MAX_ERROR_PX = 3.0  # the sweep's samples further off the GT (wrong matches, other surfaces) are left out
 MESH_NEAR_PX = 2.0  # the mesh's samples within this of the GT surface are compared
 MIN_NEIGHBOURS = 3  # a mesh sample needs this many sweep samples within the radius
-
-
-def robust_std(x: np.ndarray) -> float:
-    return float(1.4826 * np.median(np.abs(x - np.median(x))))
 
 
 def curvature_medians(gt_v: np.ndarray, gt_f: np.ndarray, points: np.ndarray, error: np.ndarray, pixel: float) -> list:
@@ -97,7 +94,7 @@ def main() -> None:
     tree = cKDTree(points)
     print(json.dumps({"sweep": {"surface": args.sweep_surface, "photos": str(args.photos or args.scene),
                                 "samples": int(len(error)), "median_px": float(np.median(error)),
-                                "robust_std_px": robust_std(error), "curvature_bins": bin_labels("curvature"),
+                                "robust_std_px": robust(error)["rstd"], "curvature_bins": bin_labels("curvature"),
                                 "per_curvature_median_px": curvature_medians(gt_v, gt_c, on_gt, error, pixel)}}), flush=True)
     for path in args.meshes:
         mesh = o3d.io.read_triangle_mesh(str(path))
@@ -107,14 +104,14 @@ def main() -> None:
         d, normals, signed = surface_distances(pts, gt_v, gt_c)
         near = d < MESH_NEAR_PX * pixel
         pts, s, foot = pts[near], signed[near] / pixel, (pts - signed[:, None] * normals)[near]
-        row = {"mesh": str(path), "median_px": float(np.median(s)), "robust_std_px": robust_std(s),
+        row = {"mesh": str(path), "median_px": float(np.median(s)), "robust_std_px": robust(s)["rstd"],
                "per_curvature_median_px": curvature_medians(gt_v, gt_c, foot, s, pixel)}
         for r in args.radius:
             local = np.array([error[j].mean() if len(j) >= MIN_NEIGHBOURS else np.nan
                               for j in tree.query_ball_point(pts, r * pixel)])
             ok = np.isfinite(local)
             row[f"r{r:g}px"] = {"covered": float(ok.mean()), "correlation": float(np.corrcoef(s[ok], local[ok])[0, 1]),
-                                "slope": float(np.polyfit(local[ok], s[ok], 1)[0]), "sweep_local_robust_std_px": robust_std(local[ok])}
+                                "slope": float(np.polyfit(local[ok], s[ok], 1)[0]), "sweep_local_robust_std_px": robust(local[ok])["rstd"]}
         print(json.dumps(row), flush=True)
 
 

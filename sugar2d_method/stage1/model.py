@@ -343,8 +343,8 @@ class Sugar2DModel(Model):
                                            self.extent, prune_opacity=not paused, size_prune=step > s.size_prune_from,
                                            generator=torch.Generator().manual_seed(self.config.seed * 1000003 + step),
                                            facet=facet_candidates(self.gauss_params, self.density_stats, self.config.density))
-                facet = f", split for flatness {counts['facet_split']}" if self.config.density.facet_sagitta_px > 0 else ""
-                CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}{facet}, "
+                flat = f", split for flatness {counts['facet_split']}" if self.config.density.facet_sagitta_px > 0 else ""
+                CONSOLE.log(f"step {step}: densify cloned {counts['cloned']}, split {counts['split']}{flat}, "
                             f"pruned {counts['pruned']} -> {self.num_points} surfels")
             if self.resets_after(step):
                 reset_opacity(self.gauss_params, self.optimizers, self.config.density.reset_opacity)
