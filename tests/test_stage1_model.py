@@ -468,12 +468,6 @@ def test_a_bad_multiview_setting_is_refused(overrides):
         _model(**overrides)
 
 
-@pytest.mark.parametrize("fraction", [-0.1, 1.0])
-def test_a_bad_position_lr_anneal_is_refused(fraction):
-    with pytest.raises(ValueError, match="position_lr_anneal: expected a fraction of the run in"):
-        _model(position_lr_anneal=fraction)
-
-
 def test_a_checkpoint_without_the_facet_statistics_loads():
     """Checkpoints written before the facet split have no sagitta / sigma statistics: they load with zeros."""
     state = {k: v for k, v in _model().state_dict().items()

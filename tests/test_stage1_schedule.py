@@ -70,21 +70,3 @@ def test_position_lr_fitted_to_a_short_run(decay):
     full = _position_optimizers()
     rescale_position_lr(full, 30000, decay)  # a 30k run keeps the paper's schedule
     assert _lr_at(full, 30000) == pytest.approx(1.6e-6)
-
-
-def test_position_lr_annealed_at_a_short_runs_end():
-    from sugar2d_method.stage1.model import rescale_position_lr
-
-    cut = _position_optimizers()
-    rescale_position_lr(cut, 1000, "cut")
-    run = _position_optimizers()
-    rescale_position_lr(run, 1000, "cut", anneal=0.2)
-    for step in (0, 400, 800):  # the cut curve up to the anneal
-        assert _lr_at(run, step) == pytest.approx(_lr_at(cut, step), rel=1e-9)
-    # then log-linear down to the paper's final rate, reached at the run's end and held
-    assert _lr_at(run, 900) == pytest.approx((_lr_at(cut, 800) * 1.6e-6) ** 0.5, rel=1e-9)
-    assert _lr_at(run, 1000) == pytest.approx(1.6e-6) and _lr_at(run, 1200) == pytest.approx(1.6e-6)
-    assert _lr_at(run, 1000) < _lr_at(cut, 1000) / 50
-    full = _position_optimizers()
-    rescale_position_lr(full, 30000, "cut", anneal=0.2)  # a 30k run keeps the paper's schedule
-    assert _lr_at(full, 27000) == pytest.approx(1.6e-4 * 100 ** (-27000 / 30000))

@@ -82,7 +82,6 @@ class Sugar2DModelConfig(ModelConfig):
     dbscan_eps_percentile: float = 90.0  # eps = this percentile of k-NN distances (supplementary §2)
     dbscan_merge_clones: bool = True  # merge centres per voxel of the median surfel scale first (clone clumps; stage1/pruning.py)
     position_lr_decay: Literal["stretched", "cut"] = "stretched"  # a run shorter than 30k: 2DGS's position decay (1.6e-4 -> 1.6e-6) stretched over it, or the paper's curve cut at the run's end (not in the paper; identical at 30k)
-    position_lr_anneal: float = 0.0  # a run shorter than 30k: over this last fraction of it the position rate falls log-linearly to 2DGS's final 1.6e-6, the rate a 30k run ends at (not in the paper; 0 = none, no change at 30k)
     schedule: PaperSchedule = field(default_factory=PaperSchedule)  # step numbers for 30k, scaled to the run
     densify_window: Literal["auto", "views", "scaled"] = "auto"  # densification interval of a short run: "scaled" as every step (paper proportions), "views" at least one pass over the training views (stage1/schedule.py, not in the paper); auto = views without masks, scaled with them
     densify_window_passes: float = 1.0  # the "views" window in passes over the training views (not in the paper; stage1/schedule.py): 0.5 densifies twice per pass
@@ -143,9 +142,6 @@ class Sugar2DModel(Model):
         if not self.config.densify_window_passes > 0:
             raise ValueError("pipeline.model.densify_window_passes: expected a positive fraction of a pass over the "
                              f"training views, got {self.config.densify_window_passes}")
-        if not 0.0 <= self.config.position_lr_anneal < 1.0:
-            raise ValueError("pipeline.model.position_lr_anneal: expected a fraction of the run in [0, 1), "
-                             f"got {self.config.position_lr_anneal}")
         density = self.config.density
         if density.facet_sagitta_px < 0 or density.facet_min_sigma_px < 0:
             raise ValueError("pipeline.model.density.facet_sagitta_px / facet_min_sigma_px: expected values >= 0 "
@@ -286,8 +282,7 @@ class Sugar2DModel(Model):
         if self.config.lambda_multiview > 0 and attrs.pipeline is not None:
             self.training_views = TrainingViews.from_arrays(*zip(*attrs.pipeline.datamanager.training_photos()), self.device)
         if attrs.optimizers is not None:
-            rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS, self.config.position_lr_decay,
-                                self.config.position_lr_anneal)
+            rescale_position_lr(attrs.optimizers, int(self.schedule_total) or PAPER_ITERATIONS, self.config.position_lr_decay)
         callbacks = [
             TrainingCallback([TrainingCallbackLocation.BEFORE_TRAIN_ITERATION], self.step_cb, args=[attrs.optimizers]),
             TrainingCallback([TrainingCallbackLocation.AFTER_TRAIN_ITERATION], self.density_step),
@@ -537,13 +532,11 @@ class Sugar2DModel(Model):
         return super().load_state_dict(state_dict, strict=strict, **kwargs)
 
 
-def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut"] = "stretched",
-                        anneal: float = 0.0) -> None:
+def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut"] = "stretched") -> None:
     """Fit exponential-decay schedulers built for the paper's 30k to the run's `total` steps:
     "stretched" over them (the same start and end rates), or "cut" (the paper's curve followed to
-    step `total`, so it ends at the rate the paper has there). With `anneal` > 0 the rate falls
-    log-linearly over the run's last `anneal` fraction from that curve to the paper's final rate.
-    The scheduler's position is kept (so a resumed run continues on the same curve)."""
+    step `total`, so it ends at the rate the paper has there). The scheduler's position is kept (so a
+    resumed run continues on the same curve)."""
     for name, cfg in optimizers.config.items():
         sched_cfg = cfg.get("scheduler")
         if not isinstance(sched_cfg, ExponentialDecaySchedulerConfig) or sched_cfg.max_steps == total:
@@ -552,30 +545,13 @@ def rescale_position_lr(optimizers, total: int, decay: Literal["stretched", "cut
             continue
         old = optimizers.schedulers[name]
         final = sched_cfg.lr_final
-        lr_init = cfg["optimizer"].lr
         if decay == "cut" and final is not None:
+            lr_init = cfg["optimizer"].lr
             w = sched_cfg.warmup_steps  # the decay runs from the end of the warm-up
             final = lr_init * (final / lr_init) ** ((total - w) / (sched_cfg.max_steps - w))
         new_cfg = replace(sched_cfg, max_steps=total, lr_final=final)
-        new = new_cfg.setup().get_scheduler(optimizer=optimizers.optimizers[name], lr_init=lr_init)
-        if anneal > 0 and sched_cfg.lr_final is not None:
-            new.lr_lambdas = [_annealed(lam, total, anneal, sched_cfg.lr_final / lr_init) for lam in new.lr_lambdas]
+        new = new_cfg.setup().get_scheduler(optimizer=optimizers.optimizers[name], lr_init=cfg["optimizer"].lr)
         new.last_epoch = old.last_epoch
         for group, lam, base in zip(new.optimizer.param_groups, new.lr_lambdas, new.base_lrs):
             group["lr"] = base * lam(max(new.last_epoch, 0))
         optimizers.schedulers[name] = new
-
-
-def _annealed(lam, total: int, fraction: float, end: float):
-    """`lam` (a learning-rate multiplier per step) up to step (1 - fraction) * total, then falling
-    log-linearly from its value there to `end` at `total` (held beyond)."""
-    start = round(total * (1.0 - fraction))
-    span = max(total - start, 1)
-
-    def multiplier(step: int) -> float:
-        if step <= start:
-            return lam(step)
-        at = lam(start)
-        return at * (end / at) ** (min(step - start, span) / span)
-
-    return multiplier
