@@ -138,7 +138,7 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
     log_scales = torch.full((n, 2), math.log(0.6 * spacing), dtype=torch.float32).requires_grad_()
     logit_op = torch.full((n,), math.log(0.9 / 0.1), dtype=torch.float32).requires_grad_()
     colors = texture(torch.tensor(pts)).float().requires_grad_()
-    groups = [{"params": [means], "lr": 1.6e-4}, {"params": [quats], "lr": 1e-3},
+    groups = [{"params": [means], "lr": args.position_lr}, {"params": [quats], "lr": 1e-3},
               {"params": [log_scales], "lr": 5e-3}, {"params": [logit_op], "lr": 0.05}]
     sh_rest = None
     if args.sh_degree is None:
@@ -153,7 +153,8 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
         col = colors if sh_rest is None else torch.cat([colors[:, None], sh_rest], dim=1)
         return rasterize_surfels(means, quats, log_scales.exp(), torch.sigmoid(logit_op), col, cams[i].float(),
                                  K.float(), w, h, sh_degree=args.sh_degree, background=bg, lowpass=lowpass, near=0.2,
-                                 far=10.0, layer_tolerance=args.layer_px / f)
+                                 far=10.0, layer_tolerance=args.layer_px / f,
+                                 layer_anchor=args.layer_anchor)
 
     if args.landscape:
         return landscape(args, photos, cams, K, w, h, pixel, means, quats, log_scales, logit_op, colors, lowpass)
@@ -211,7 +212,8 @@ def run(args: argparse.Namespace, lowpass: str) -> dict:
             sil.append(float((a_pred - a_true) / edge.sum().clamp_min(1)))
     sigma2 = log_scales.detach().exp()[keep].prod(-1)  # the surfels' std², geometric mean of the axes
     result = {
-        "lowpass": lowpass, "layer_px": args.layer_px, "width": w, "steps": args.steps, "supersample": args.supersample,
+        "lowpass": lowpass, "layer_px": args.layer_px, "layer_anchor": args.layer_anchor,
+        "position_lr": args.position_lr, "width": w, "steps": args.steps, "supersample": args.supersample,
         "background": args.background, "dssim": args.dssim, "distortion": args.distortion,
         "depth_normal": args.depth_normal, "sh_degree": args.sh_degree, "pixel": pixel, "seconds": round(seconds, 1),
         "surfel_offset_px": round(float(radial.median()), 3), "surfels": args.surfels, "seed": args.seed, "inner_surfels": args.inner_surfels,
@@ -249,7 +251,8 @@ def landscape(args, photos, cams, K, w, h, pixel, means, quats, log_scales, logi
             target = (ph["rgb"] + (1 - ph["cov"][..., None]) * bgs[i].double()).float()
             for j, k in enumerate(ks):
                 out = rasterize_surfels(means * (1 + k * pixel), quats, log_scales.exp(), torch.sigmoid(logit_op), colors,
-                                        cam.float(), K.float(), w, h, background=bgs[i], lowpass=lowpass, near=0.2, far=10.0, layer_tolerance=args.layer_px / float(K[0, 0]))
+                                        cam.float(), K.float(), w, h, background=bgs[i], lowpass=lowpass, near=0.2, far=10.0, layer_tolerance=args.layer_px / float(K[0, 0]),
+                                        layer_anchor=args.layer_anchor)
                 err = (out.rgb - target).abs().sum(-1)
                 interior[j] += float(err[core].sum())
                 band[j] += float(err[near_edge].sum())
@@ -305,6 +308,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--lowpass", nargs="+", default=["2dgs", "coverage"])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--layer-px", type=float, default=0.0, help="layered compositing this many pixel footprints deep (0 = sort order)")
+    ap.add_argument("--layer-anchor", choices=("nearest", "median"), default="nearest", help="where a pixel's layer lies (stage 1's layer_anchor)")
+    ap.add_argument("--position-lr", type=float, default=1.6e-4, help="Adam rate of the surfel centres (2DGS's initial rate)")
     ap.add_argument("--landscape", action="store_true", help="no training: the loss of the start scaled radially")
     ap.add_argument("--plot", nargs=2, metavar=("JSONL", "PNG"), help="no runs: plot the JSON lines of earlier runs")
     return ap
