@@ -468,18 +468,6 @@ def test_a_bad_multiview_setting_is_refused(overrides):
         _model(**overrides)
 
 
-def test_the_normal_prior_fades_after_densification_when_asked():
-    paper, fading = _model(), _model(normal_prior_fade=True)
-    for model in (paper, fading):  # λn set after construction: these models have no prior maps to serve
-        model.config.lambda_normal_prior = 0.1
-        model.configure_schedule(1000)
-    end = fading.schedule.densify_until  # 500 of 1000
-    assert [paper.normal_prior_weight(t) for t in (0, end, 1000)] == [0.1, 0.1, 0.1]
-    assert fading.normal_prior_weight(end) == 0.1
-    assert fading.normal_prior_weight((end + 1000) // 2) == pytest.approx(0.05)
-    assert fading.normal_prior_weight(1000) == 0.0 and fading.normal_prior_weight(1200) == 0.0
-
-
 def test_a_checkpoint_without_the_facet_statistics_loads():
     """Checkpoints written before the facet split have no sagitta / sigma statistics: they load with zeros."""
     state = {k: v for k, v in _model().state_dict().items()

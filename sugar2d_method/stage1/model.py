@@ -57,7 +57,6 @@ class Sugar2DModelConfig(ModelConfig):
     lambda_depth_normal: float = 0.05  # λc, depth-normal consistency Lc (2DGS), from 7k of 30k
     depth_normal_edge_cos: float = 0.0  # not in the paper: Lc left out where the depth normal is within this |cos| of the view ray (a depth jump, losses.depth_edge_weight); 0 = everywhere (2DGS)
     lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
-    normal_prior_fade: bool = False  # not in the paper: λn falls linearly from the end of densification to 0 at the run's end (a monocular prior is smoother than the surface)
     normal_prior_confidence: bool = False  # weight Ln per pixel by the prior's normal confidence κ (not in the paper)
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
     lambda_multiview: float = 0.0  # not in 2D-SuGaR: PGSR's multi-view photometric consistency L_mvrgb (0.15 there), 1 - NCC of the rendered surface's patches in the nearest views, from λc's start (stage1/multiview.py); 0 = off
@@ -269,14 +268,6 @@ class Sugar2DModel(Model):
         if int(self.schedule_total) == 0:
             self.schedule_total.fill_(total)
 
-    def normal_prior_weight(self, step: int) -> float:
-        """λn at `step`: the paper's constant, or with normal_prior_fade falling linearly from the end
-        of densification to 0 at the run's end."""
-        s = self.schedule
-        if not self.config.normal_prior_fade or step <= s.densify_until:
-            return self.config.lambda_normal_prior
-        return self.config.lambda_normal_prior * max(0.0, 1.0 - (step - s.densify_until) / max(s.total - s.densify_until, 1))
-
     def active_sh_degree(self) -> int:
         return min(self.config.sh_degree, self.step // self.schedule.sh_interval)
 
@@ -487,7 +478,7 @@ class Sugar2DModel(Model):
                 valid = valid * batch["prior_confidence"][..., 0].to(self.device)  # a κ-weighted mean of 1 - N·Ñ
             if mask is not None:
                 valid = valid * mask[..., 0]
-            losses["normal_prior"] = self.normal_prior_weight(self.step) * normal_prior_loss(outputs["normal_camera"], prior, valid)
+            losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)
         if self.config.lambda_depth_normal > 0 and self.step >= s.depth_normal_from:
             losses["depth_normal"] = self.config.lambda_depth_normal * depth_normal_loss(
                 outputs["normal_world"], outputs["depth_normal_world"],
