@@ -7,8 +7,10 @@ exactly on the sphere (Fibonacci points, radial normals, the colour under them) 
 Adam to the photos (L1, optionally + D-SSIM), one random view per step, the background composited
 by the photos' coverage (random colour per step, or fixed black). Nothing but the photometric loss
 moves them, so any offset they take is the renderer's/loss's. Options: the surfel filter
-(`--lowpass 2dgs coverage none`) and layered compositing (`--layer-px N`, rasterize_surfels
-layer_tolerance = N / f); `--landscape` skips training and scores the start scaled radially.
+(`--lowpass 2dgs coverage none`), layered compositing (`--layer-px N`, rasterize_surfels
+layer_tolerance = N / f, around the nearest surfel or the median depth as `--layer-anchor` says),
+the centres' Adam rate (`--position-lr`); `--landscape` skips training and scores the start scaled
+radially.
 
 Reported per run (in training pixels at the front of the sphere, distance 2, negative = inside):
 - the surfels' radial offset, median over surfels with opacity > 0.1;
@@ -20,6 +22,7 @@ Reported per run (in training pixels at the front of the sphere, distance 2, neg
 
   python benchmarks/diag_surface_bias.py --width 64 --lowpass 2dgs coverage none --steps 600 [--layer-px 3]
   python benchmarks/diag_surface_bias.py --width 64 --landscape [--layer-px 3]
+  python benchmarks/diag_surface_bias.py --width 32 --surfels 1500 --lowpass none --layer-px 6 --layer-anchor median
 """
 
 from __future__ import annotations
