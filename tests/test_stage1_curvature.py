@@ -6,9 +6,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import binary_dilation, binary_erosion
 
-import torch
-
-from sugar2d_method.stage1.curvature import curvature_weights, edge_weights, normal_curvature
+from sugar2d_method.stage1.curvature import curvature_weights, normal_curvature
 from tests.helpers import sphere_on_a_wall
 
 
@@ -44,19 +42,3 @@ def test_curvature_weights_have_mean_one_and_double_at_the_mean_curvature():
     np.testing.assert_allclose(weights[0], [0.5, 1.0, 1.5])
     assert weights[1, 2] == 1.0  # not valid
     np.testing.assert_array_equal(curvature_weights(np.zeros((2, 3)), valid), np.ones((2, 3)))
-
-
-def test_edge_weights_keep_the_flat_prior_and_drop_its_depth_edges():
-    view, sphere = sphere_on_a_wall(noise=0.0)
-    kappa = normal_curvature(view.normal, view.depth > 0)
-    weights = edge_weights(kappa, 0.05)
-    outline = binary_dilation(sphere, iterations=2) & ~binary_erosion(sphere, iterations=2)
-    far = ~binary_dilation(sphere, iterations=10)
-    inner = binary_erosion(sphere, iterations=10)
-    assert (weights[far] == 1.0).all()  # the wall: κ 0
-    assert np.median(weights[inner]) > 0.35  # the sphere's own bend, 0.05 rad/px, about half its weight
-    assert np.median(weights[outline]) < 0.5 * np.median(weights[inner])  # its outline on the wall less
-    np.testing.assert_allclose(edge_weights(np.array([0.0, 0.1, 0.3]), 0.1), [1.0, 0.5, 0.1])
-    torch.testing.assert_close(edge_weights(torch.tensor([0.1]), 0.1), torch.tensor([0.5]))  # tensors too
-    with pytest.raises(ValueError, match="kappa_edge: expected > 0"):
-        edge_weights(kappa, 0.0)

@@ -343,28 +343,6 @@ def _with_prior_normals(targets: list, curved: bool) -> list:
 
 
 @pytest.mark.parametrize("curved", [False, True])
-def test_the_edge_weight_leaves_a_flat_prior_and_discounts_a_curving_one(curved):
-    """normal_prior_edge_kappa weights Ln by 1/(1 + (κ/κ_e)²) of the prior's curvature: the same loss
-    on prior normals that do not bend, a different one (a weighted mean) where they do."""
-    cameras = _cameras()
-    target = _with_prior_normals(_targets(cameras), curved)[0]
-    loss = {}
-    for kappa_edge in (0.0, 0.05):
-        model = _model(metadata={"prior_views": lambda: []}, lambda_normal_prior=0.1, normal_prior_edge_kappa=kappa_edge)
-        with torch.no_grad():
-            loss[kappa_edge] = model.get_loss_dict(model.get_outputs(cameras[0:1]), target)["normal_prior"]
-    if curved:
-        assert not torch.allclose(loss[0.05], loss[0.0])
-    else:
-        torch.testing.assert_close(loss[0.05], loss[0.0])
-
-
-def test_the_edge_weight_must_not_be_negative():
-    with pytest.raises(ValueError, match="normal_prior_edge_kappa: expected >= 0 rad/px"):
-        _model(metadata={"prior_views": lambda: []}, normal_prior_edge_kappa=-0.1)
-
-
-@pytest.mark.parametrize("curved", [False, True])
 def test_curvature_weighting_scales_the_densification_statistic(curved):
     """Flat prior normals: the weights are 1, the statistic 2DGS's; curved ones change it."""
     cameras = _cameras()

@@ -8,14 +8,10 @@ plane it is 0 up to the noise left after the filter. Where the stencil leaves th
 pixel without a prior, and below `CURV_FLAT`, κ is 0. A depth edge, where one surface occludes
 another, reads as curved.
 `curvature_weights` turns κ into weights of mean 1 over the view, (1 + κ/κ̄)/2, which the
-initialisation's sampling and the densification's statistic use; `edge_weights` turns it into
-1/(1 + (κ/κ_e)²), which can weight the normal prior per pixel where a blurred prior is wrong (its
-depth edges and creases).
+initialisation's sampling and the densification's statistic use.
 """
 
 from __future__ import annotations
-
-from typing import TypeVar
 
 import numpy as np
 from scipy.ndimage import uniform_filter
@@ -23,8 +19,6 @@ from scipy.ndimage import uniform_filter
 CURV_SMOOTH = 5  # the prior normals are box-filtered over this many pixels
 CURV_STEP = 4  # ... and their change is measured over ±this many pixels
 CURV_FLAT = 1e-4  # rad/px: below this (a curvature radius of 10 000 pixels, or rounding) a pixel is flat, κ = 0
-
-Map = TypeVar("Map")  # a numpy array or a torch tensor
 
 
 def normal_curvature(normal: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -51,11 +45,3 @@ def curvature_weights(kappa: np.ndarray, valid: np.ndarray) -> np.ndarray:
     if not mean > 0:
         return np.ones_like(kappa)
     return np.where(valid, (1.0 + kappa / mean) / 2.0, 1.0)
-
-
-def edge_weights(kappa: Map, kappa_edge: float) -> Map:
-    """1/(1 + (κ/κ_e)²) [H,W] (an array or a tensor, as κ): 1 on a flat prior, 1/2 at κ = κ_e (rad/px),
-    → 0 across a depth edge."""
-    if not kappa_edge > 0:
-        raise ValueError(f"kappa_edge: expected > 0 rad/px, got {kappa_edge}")
-    return 1.0 / (1.0 + (kappa / kappa_edge) ** 2)

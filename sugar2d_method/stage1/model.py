@@ -32,7 +32,7 @@ from sugar2d_method.mesh.border import check_border
 from sugar2d_method.mesh.extract import MeshExtractionConfig, mesh_from_pipeline
 from sugar2d_method.mesh.io import mesh_to_original_frame, write_mesh
 
-from .curvature import curvature_weights, edge_weights, normal_curvature
+from .curvature import curvature_weights, normal_curvature
 from .facet_split import facet_candidates, view_sagitta
 from .density import (DensityConfig, DensityStats, densify_and_prune, keep_surfels, pixel_weights, reset_opacity,
                       scene_extent)
@@ -58,7 +58,6 @@ class Sugar2DModelConfig(ModelConfig):
     depth_normal_edge_cos: float = 0.0  # not in the paper: Lc left out where the depth normal is within this |cos| of the view ray (a depth jump, losses.depth_edge_weight); 0 = everywhere (2DGS)
     lambda_normal_prior: float = 0.1  # λn, normal prior Ln = 1 - N·Ñ (paper §2.1); 0 = plain 2DGS
     normal_prior_confidence: bool = False  # weight Ln per pixel by the prior's normal confidence κ (not in the paper)
-    normal_prior_edge_kappa: float = 0.0  # not in the paper: weight Ln per pixel by 1/(1 + (κ/this)²), κ the prior normals' curvature in rad/px (a blurred prior is wrong at depth edges and creases; stage1/curvature.py); 0 = off
     lambda_distortion: float = 1000.0  # λd, distortion Ld (2DGS DTU setting), from 3k of 30k
     lambda_multiview: float = 0.0  # not in 2D-SuGaR: PGSR's multi-view photometric consistency L_mvrgb (0.15 there), 1 - NCC of the rendered surface's patches in the nearest views, from λc's start (stage1/multiview.py); 0 = off
     multiview_pixels: int = 4096  # pixels per step of the multi-view term (PGSR: every pixel)
@@ -224,9 +223,6 @@ class Sugar2DModel(Model):
         if users and "prior_views" not in metadata:
             raise ValueError(f"pipeline.model: {' / '.join(users)} need prior maps, "
                              "but the datamanager serves none (pipeline.datamanager.load_priors is off)")
-        if self.config.normal_prior_edge_kappa < 0:
-            raise ValueError(f"pipeline.model.normal_prior_edge_kappa: expected >= 0 rad/px (0 = off), "
-                             f"got {self.config.normal_prior_edge_kappa}")
         if self.config.normal_prior_confidence and metadata.get("has_prior_confidence") is False:
             raise ValueError("pipeline.model.normal_prior_confidence: the scene's priors have no normal confidence "
                              "(priors/confidence/; Metric3D files with a normal_confidence output write it)")
@@ -480,8 +476,6 @@ class Sugar2DModel(Model):
             valid = (prior.norm(dim=-1) > 0.5).float()
             if self.config.normal_prior_confidence:
                 valid = valid * batch["prior_confidence"][..., 0].to(self.device)  # a κ-weighted mean of 1 - N·Ñ
-            if self.config.normal_prior_edge_kappa > 0:
-                valid = valid * edge_weights(self._curvature_maps_of(batch)[0], self.config.normal_prior_edge_kappa)
             if mask is not None:
                 valid = valid * mask[..., 0]
             losses["normal_prior"] = self.config.lambda_normal_prior * normal_prior_loss(outputs["normal_camera"], prior, valid)
