@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import subprocess
+import sys
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 from PIL import Image
@@ -117,3 +120,14 @@ def sphere_on_a_wall(noise: float, seed: int = 0) -> tuple[PriorView, np.ndarray
     view.normal[~sphere] = wall[~sphere]
     view.depth[~sphere] = 3.0
     return view, sphere
+
+
+def benchmark_script(name: str) -> ModuleType:
+    """benchmarks/<name>.py loaded as a module (benchmarks/ on sys.path, for the siblings it imports)."""
+    folder = Path(__file__).resolve().parents[1] / "benchmarks"
+    if str(folder) not in sys.path:
+        sys.path.insert(0, str(folder))
+    spec = importlib.util.spec_from_file_location(name, folder / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

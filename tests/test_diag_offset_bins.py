@@ -1,20 +1,15 @@
 """The binning helpers of benchmarks/diag_offset_bins.py: the GT mean curvature (sign and scale) and
 the grazing-view count."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import benchmark_script
+
 o3d = pytest.importorskip("open3d")
-sys.path.insert(0, str(ROOT / "benchmarks"))  # its siblings diag_completeness, diag_surfel_curvature
-spec = importlib.util.spec_from_file_location("diag_offset_bins", ROOT / "benchmarks" / "diag_offset_bins.py")
-diag = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(diag)
+diag = benchmark_script("diag_offset_bins")
 
 
 def _sphere(radius: float) -> tuple[np.ndarray, np.ndarray]:

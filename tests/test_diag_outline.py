@@ -1,19 +1,13 @@
 """The measuring helpers of benchmarks/diag_outline.py: the far side of a depth step (not of a surface
 seen at a grazing angle) and the rendered outline's displacement against a mask."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import benchmark_script
+
 pytest.importorskip("open3d")
-sys.path.insert(0, str(ROOT / "benchmarks"))  # its sibling trained_run
-spec = importlib.util.spec_from_file_location("diag_outline", ROOT / "benchmarks" / "diag_outline.py")
-diag = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(diag)
+diag = benchmark_script("diag_outline")
 
 
 def test_far_side_of_a_step_not_of_a_ramp():

@@ -1,16 +1,14 @@
 """benchmarks/exact_prior_scene.py: a scene copy whose normal prior is the GT, exactly or with one realistic error."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("exact_prior_scene", ROOT / "benchmarks" / "exact_prior_scene.py")
-exact = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(exact)
+from tests.helpers import benchmark_script
+
+exact = benchmark_script("exact_prior_scene")
 
 H, W = 48, 64
 

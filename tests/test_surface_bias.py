@@ -6,15 +6,11 @@ blending they sink into the sphere by a large fraction of a pixel; with the filt
 compositing (stage 1's `surfel_lowpass none` + `layer_tolerance_px`) they stay on it.
 """
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("diag_surface_bias", ROOT / "benchmarks" / "diag_surface_bias.py")
-diag = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(diag)
+from tests.helpers import benchmark_script
+
+diag = benchmark_script("diag_surface_bias")
 
 SMALL = ["--width", "40", "--views", "16", "--surfels", "2000", "--steps", "200", "--supersample", "2"]
 
